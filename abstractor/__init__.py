@@ -1,0 +1,3 @@
+"""abstractor: declarative neural reduced-dynamics abstractions of robots."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,3 @@
+from abstractor.cli.main import main
+
+main()

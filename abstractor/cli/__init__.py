@@ -1,0 +1,1 @@
+"""The `abstractor` command line: a thin layer over importable functions."""

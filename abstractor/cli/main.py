@@ -1,0 +1,42 @@
+"""Entry point of the `abstractor` command."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from abstractor import __version__
+from abstractor.cli import plugins, spec
+from abstractor.cli.common import state
+
+app = typer.Typer(
+    name="abstractor",
+    help="Declarative neural reduced-dynamics abstractions: collect, train, select, learn, transfer.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(spec.app, name="spec")
+app.add_typer(plugins.app, name="plugins")
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"abstractor {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks of errors.")] = False,
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = False,
+) -> None:
+    """abstractor: turn an abstraction spec into a learned reduced-dynamics model and a policy."""
+    state["debug"] = debug
+
+
+def main() -> None:
+    """Run the CLI."""
+    app()

@@ -1,0 +1,1 @@
+"""The small contract of each plugin kind. Import the one you implement from its module."""

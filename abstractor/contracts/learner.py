@@ -1,0 +1,28 @@
+"""Learner contract: train a policy on a vectorised environment and export it."""
+
+from __future__ import annotations
+
+import abc
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+
+
+class Learner(abc.ABC):
+    """A policy-optimisation algorithm.
+
+    Args:
+        params: The validated params of this learner plugin.
+    """
+
+    def __init__(self, params: BaseModel) -> None:
+        self.params = params
+
+    @abc.abstractmethod
+    def learn(self, env: Any, log_dir: Path) -> Path:
+        """Train on `env` (a TaskEnv), logging under `log_dir`; returns the final checkpoint path."""
+
+    @abc.abstractmethod
+    def export(self, checkpoint: Path, out_dir: Path) -> list[Path]:
+        """Write deployable policies (ONNX, TorchScript) from `checkpoint`; returns their paths."""

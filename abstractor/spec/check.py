@@ -1,0 +1,345 @@
+"""Validation of a merged spec tree: structure (pydantic), then cross-checks against the registry."""
+
+from __future__ import annotations
+
+import json
+import math
+import types
+import typing
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+
+from abstractor import registry as reg
+from abstractor.contracts.backend import Backend, SignalCatalog
+from abstractor.contracts.derived import Derived
+from abstractor.errors import UsageError, did_you_mean
+from abstractor.spec.models import AbstractionSpec, PluginSection, SignalChannel
+from abstractor.spec.source import FieldPath, SourceTree, SpecError, SpecIssue
+
+
+def validate_tree(tree: SourceTree) -> AbstractionSpec:
+    """Validate merged spec data; returns the spec with every plugin's params normalized.
+
+    Raises:
+        SpecError: with every problem found, each naming its file, line and field path.
+    """
+    issues = list(unknown_keys(tree, tree.data, AbstractionSpec, ()))
+    spec: AbstractionSpec | None = None
+    try:
+        spec = AbstractionSpec.model_validate_json(_to_json(tree.data))
+    except ValidationError as exc:
+        # Unknown keys were already reported above, with the closest valid name.
+        issues += [
+            issue for issue in pydantic_issues(tree, exc, ()) if not issue.message.startswith("unknown key")
+        ]
+    if issues or spec is None:
+        raise SpecError(_dedupe(issues))
+    checker = _CrossChecker(tree, spec)
+    normalized = checker.run()
+    if checker.issues:
+        raise SpecError(_dedupe(checker.issues))
+    return normalized
+
+
+def _to_json(data: Any) -> str:
+    return json.dumps(data, default=str, allow_nan=True)
+
+
+def _dedupe(issues: list[SpecIssue]) -> list[SpecIssue]:
+    seen: set[str] = set()
+    out = []
+    for issue in issues:
+        if str(issue) not in seen:
+            seen.add(str(issue))
+            out.append(issue)
+    return out
+
+
+def _model_of(annotation: Any) -> tuple[str, type[BaseModel]] | None:
+    """('model' | 'dict' | 'seq', Model) when `annotation` holds pydantic models."""
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(annotation):
+            found = _model_of(arg)
+            if found:
+                return found
+        return None
+    if origin is typing.Annotated:
+        return _model_of(typing.get_args(annotation)[0])
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return ("model", annotation)
+    if origin in (dict, Mapping):
+        inner = _model_of(typing.get_args(annotation)[1])
+        return ("dict", inner[1]) if inner and inner[0] == "model" else None
+    if origin in (tuple, list):
+        args = [a for a in typing.get_args(annotation) if a is not Ellipsis]
+        inner = _model_of(args[0]) if args else None
+        return ("seq", inner[1]) if inner and inner[0] == "model" else None
+    return None
+
+
+def unknown_keys(tree: SourceTree, data: Any, model: type[BaseModel], path: FieldPath) -> Iterable[SpecIssue]:
+    """Keys of `data` that `model` does not declare, with the closest declared name."""
+    if not isinstance(data, dict) or model.model_config.get("extra") != "forbid":
+        return
+    fields = model.model_fields
+    for key, value in data.items():
+        if key not in fields:
+            yield tree.issue((*path, key), f"unknown key '{key}'{did_you_mean(str(key), fields)}")
+            continue
+        found = _model_of(fields[key].annotation)
+        if not found:
+            continue
+        how, inner = found
+        if how == "model":
+            yield from unknown_keys(tree, value, inner, (*path, key))
+        elif how == "dict" and isinstance(value, dict):
+            for name, item in value.items():
+                yield from unknown_keys(tree, item, inner, (*path, key, name))
+        elif how == "seq" and isinstance(value, list):
+            for i, item in enumerate(value):
+                yield from unknown_keys(tree, item, inner, (*path, key, i))
+
+
+def pydantic_issues(tree: SourceTree, exc: ValidationError, prefix: FieldPath) -> list[SpecIssue]:
+    """Turn pydantic errors into issues located in the source tree."""
+    issues = []
+    for error in exc.errors():
+        loc = (*prefix, *error["loc"])
+        path = _data_path(tree.data, loc, missing=error["type"] == "missing")
+        if error["type"] == "extra_forbidden":
+            message = f"unknown key '{path[-1]}'"
+        elif error["type"] == "missing":
+            message = f"required field '{path[-1]}' is missing"
+        else:
+            message = error["msg"][0].lower() + error["msg"][1:]
+            if error["type"] not in ("model_type", "dict_type") and "input" in error:
+                shown = repr(error["input"])
+                message += f", got {shown if len(shown) <= 60 else shown[:57] + '...'}"
+        issues.append(tree.issue(path, message))
+    return issues
+
+
+def _data_path(data: Any, loc: tuple[Any, ...], missing: bool) -> FieldPath:
+    """The part of a pydantic `loc` that exists in the data (drops union-member tags)."""
+    path: list[str | int] = []
+    node = data
+    for i, part in enumerate(loc):
+        if (isinstance(node, dict) and part in node) or (
+            isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node)
+        ):
+            node = node[part]
+        else:
+            if missing and i == len(loc) - 1:
+                path.append(part)
+            break
+        path.append(part)
+    return tuple(path)
+
+
+class _CrossChecker:
+    """Checks that need the registry: plugins, params, signals, channels, regimes."""
+
+    def __init__(self, tree: SourceTree, spec: AbstractionSpec) -> None:
+        self.tree = tree
+        self.spec = spec
+        self.issues: list[SpecIssue] = []
+        self.updates: dict[FieldPath, dict[str, Any]] = {}
+
+    def error(self, path: FieldPath, message: str) -> None:
+        self.issues.append(self.tree.issue(path, message))
+
+    def run(self) -> AbstractionSpec:
+        catalog = self.check_backend()
+        self.check_plugins()
+        channels = self.check_channels(catalog)
+        self.check_context()
+        self.check_derived(channels)
+        self.check_regime_maps()
+        if self.issues:
+            return self.spec
+        data = json.loads(self.spec.model_dump_json())
+        for path, params in self.updates.items():
+            node = data
+            for part in path[:-1]:
+                node = node[part]
+            node[path[-1]] = params
+        return AbstractionSpec.model_validate_json(json.dumps(data))
+
+    def validate_params(
+        self, model: type[BaseModel], params: dict[str, Any], path: FieldPath
+    ) -> BaseModel | None:
+        unknown = list(unknown_keys(self.tree, params, model, path))
+        try:
+            validated = model.model_validate_json(_to_json(params))
+        except ValidationError as exc:
+            known = [
+                i for i in pydantic_issues(self.tree, exc, path) if not i.message.startswith("unknown key")
+            ]
+            self.issues += unknown + known
+            return None
+        self.issues += unknown
+        return None if unknown else validated
+
+    def plugin(
+        self, kind: str, section: PluginSection, path: FieldPath
+    ) -> tuple[reg.PluginInfo, BaseModel] | None:
+        try:
+            info = reg.registry(kind).get(section.plugin)
+        except UsageError as exc:
+            self.error((*path, "plugin"), str(exc))
+            return None
+        params = self.validate_params(info.params, section.params, (*path, "params"))
+        if params is None:
+            return None
+        self.updates[(*path, "params")] = params.model_dump(mode="json")
+        return info, params
+
+    def check_backend(self) -> SignalCatalog | None:
+        found = self.plugin("backend", self.spec.backend, ("backend",))
+        if found is None:
+            return None
+        info, params = found
+        backend: Backend = info.obj(params)
+        for name, regime in self.spec.regimes.items():
+            path: FieldPath = ("regimes", name, "backend")
+            validated = self.validate_params(backend.regime_params, regime.backend, path)
+            if validated is not None:
+                self.updates[path] = validated.model_dump(mode="json")
+        return backend.catalog()
+
+    def check_plugins(self) -> None:
+        for path, section in self.spec.plugin_sections():
+            if section.kind in ("backend", "derived"):
+                continue
+            found = self.plugin(section.kind, section, path)
+            if found and section.kind == "excitation":
+                info, _ = found
+                for name, regime in self.spec.regimes.items():
+                    if regime.excitation:
+                        merged = {**section.params, **regime.excitation}
+                        self.validate_params(info.params, merged, ("regimes", name, "excitation"))
+
+    def check_channels(self, catalog: SignalCatalog | None) -> set[str]:
+        names: set[str] = set()
+        groups: tuple[tuple[str, tuple[SignalChannel, ...], str], ...] = (
+            ("state", self.spec.state, "measured"),
+            ("action", self.spec.action, "command"),
+        )
+        for role, channels, kind in groups:
+            for i, channel in enumerate(channels):
+                if channel.name in names:
+                    self.error((role, i, "name"), f"channel name '{channel.name}' is used twice")
+                names.add(channel.name)
+                if catalog is None:
+                    continue
+                if channel.signal not in catalog:
+                    suggestions = catalog.of_kind(kind).names  # type: ignore[arg-type]
+                    self.error(
+                        (role, i, "signal"),
+                        f"unknown signal '{channel.signal}'{did_you_mean(channel.signal, suggestions)}"
+                        f" (`abstractor plugins show {self.spec.backend.plugin}` lists the catalog)",
+                    )
+                elif catalog[channel.signal].kind != kind:
+                    self.error(
+                        (role, i, "signal"),
+                        f"signal '{channel.signal}' is a {catalog[channel.signal].kind} signal;"
+                        f" {role} channels need {kind} signals",
+                    )
+        for i, action in enumerate(self.spec.action):
+            if action.range is not None and not action.range[0] < action.range[1]:
+                self.error(
+                    ("action", i, "range"), f"range must be ordered [low, high], got {list(action.range)}"
+                )
+        return names
+
+    def check_context(self) -> None:
+        for var, spec in self.spec.context.items():
+            if len(set(spec.values)) != len(spec.values):
+                self.error(("context", var, "values"), "context values must be unique")
+        for name, regime in self.spec.regimes.items():
+            for var, value in regime.context.items():
+                if var not in self.spec.context:
+                    self.error(
+                        ("regimes", name, "context", var),
+                        f"unknown context variable '{var}'{did_you_mean(var, self.spec.context)}",
+                    )
+                elif value not in self.spec.context[var].values:
+                    values = self.spec.context[var].values
+                    self.error(
+                        ("regimes", name, "context", var),
+                        f"'{value}' is not a value of context '{var}'{did_you_mean(value, values)}"
+                        f" (values: {', '.join(values)})",
+                    )
+            for var in self.spec.context:
+                if var not in regime.context:
+                    self.error(
+                        ("regimes", name, "context"), f"regime '{name}' sets no value for context '{var}'"
+                    )
+
+    def check_derived(self, channels: set[str]) -> None:
+        for name, section in self.spec.derived.items():
+            path: FieldPath = ("derived", name)
+            found = self.plugin("derived", section, path)
+            if found is None:
+                continue
+            info, params = found
+            plugin: Derived = info.obj(params, self.spec.sample_dt)
+            needed = plugin.inputs()
+            for key, channel in section.inputs.items():
+                if key not in needed:
+                    self.error(
+                        (*path, "inputs", key),
+                        f"'{section.plugin}' has no input '{key}'{did_you_mean(key, needed)}"
+                        f" (inputs: {', '.join(needed)})",
+                    )
+                elif channel not in channels:
+                    self.error(
+                        (*path, "inputs", key),
+                        f"input '{key}' names no channel: '{channel}'{did_you_mean(channel, channels)}",
+                    )
+            for key in needed:
+                if key not in section.inputs:
+                    self.error(
+                        (*path, "inputs"), f"'{section.plugin}' needs input '{key}', which is not mapped"
+                    )
+
+    def check_regime_maps(self) -> None:
+        regimes = self.spec.regimes
+        state_names = {channel.name for channel in self.spec.state}
+        maps: list[tuple[FieldPath, Iterable[str]]] = [
+            (("training", "domain_mix"), self.spec.training.domain_mix),
+            (("selection", "balance"), self.spec.selection.balance),
+            (("transfer", "regimes"), self.spec.transfer.regimes),
+        ]
+        if self.spec.collection is not None:
+            maps.append((("collection", "episodes"), self.spec.collection.episodes))
+        for path, names in maps:
+            for i, name in enumerate(names):
+                key: str | int = i if isinstance(names, tuple) else name
+                if name not in regimes:
+                    self.error((*path, key), f"unknown regime '{name}'{did_you_mean(name, regimes)}")
+                elif regimes[name].held_out and path[0] != "transfer":
+                    self.error((*path, key), f"regime '{name}' is held out and cannot be used here")
+        for path, fractions in (
+            (("training", "domain_mix"), self.spec.training.domain_mix),
+            (("selection", "balance"), self.spec.selection.balance),
+        ):
+            if fractions and not math.isclose(sum(fractions.values()), 1.0, abs_tol=1e-6):
+                self.error(path, f"fractions must sum to 1, got {sum(fractions.values()):.6g}")
+        for name in self.spec.training.explicit_weights:
+            if name not in state_names:
+                self.error(
+                    ("training", "explicit_weights", name),
+                    f"unknown state channel '{name}'{did_you_mean(name, state_names)}",
+                )
+        if self.spec.search is not None:
+            for group, members in self.spec.search.groups.items():
+                for i, member in enumerate(members):
+                    if member not in state_names:
+                        self.error(
+                            ("search", "groups", group, i),
+                            f"unknown state channel '{member}'{did_you_mean(member, state_names)}",
+                        )

@@ -1,0 +1,282 @@
+"""The AbstractionSpec: pydantic v2 models, strict and frozen, every field described.
+
+Open sets (backends, excitations, derived outputs, models, tasks, shields, learners) are plugin
+sections: ``{plugin: <name>, params: {...}}``; the params are validated by the params model that
+plugin registered (see `abstractor.spec.check`).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Identifier = Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)]
+PositiveInt = Annotated[int, Field(gt=0)]
+PositiveFloat = Annotated[float, Field(gt=0)]
+Fraction = Annotated[float, Field(ge=0, le=1)]
+
+
+class StrictModel(BaseModel):
+    """Base of every spec model: unknown keys are errors, no type coercion, immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class PluginSection(StrictModel):
+    """A section that names a plugin of `kind` and its parameters."""
+
+    kind: ClassVar[str] = ""
+
+    plugin: str = Field(description="Registered name of the plugin (see `abstractor plugins list`).")
+    params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Parameters of the plugin, validated by the params model the plugin registered.",
+    )
+
+
+class BackendSection(PluginSection):
+    """The high-fidelity simulator."""
+
+    kind: ClassVar[str] = "backend"
+
+
+class ExcitationSection(PluginSection):
+    """The command generator used for data collection."""
+
+    kind: ClassVar[str] = "excitation"
+
+
+class ModelSection(PluginSection):
+    """The learned dynamics model architecture."""
+
+    kind: ClassVar[str] = "model"
+
+
+class TaskSection(PluginSection):
+    """The RL task: observations, reward, terminations, resets and action processing."""
+
+    kind: ClassVar[str] = "task"
+
+
+class ShieldSection(PluginSection):
+    """A safety filter on proposed actions."""
+
+    kind: ClassVar[str] = "shield"
+
+
+class LearnerSection(PluginSection):
+    """The policy-learning algorithm."""
+
+    kind: ClassVar[str] = "learner"
+
+
+class DerivedSection(PluginSection):
+    """An output computed analytically from the predicted state, y = G(z)."""
+
+    kind: ClassVar[str] = "derived"
+
+    inputs: dict[str, str] = Field(
+        default_factory=dict,
+        description="Maps each input the derived plugin needs to the name of a state or action channel.",
+    )
+
+
+class Regime(StrictModel):
+    """An operating regime (terrain, mode) of the backend."""
+
+    backend: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Backend settings of this regime, validated by the backend's regime params model.",
+    )
+    context: dict[str, str] = Field(
+        default_factory=dict, description="Value of each context variable in this regime."
+    )
+    excitation: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Overrides of the excitation params in this regime (e.g. gentler maneuvers on soil).",
+    )
+    held_out: bool = Field(
+        default=False, description="Never used for training or selection; evaluated zero-shot only."
+    )
+    description: str = Field(default="", description="Free text.")
+
+
+class SignalChannel(StrictModel):
+    """A named channel bound to one backend signal."""
+
+    name: Identifier = Field(description="Channel name used by tasks, derived inputs and reports.")
+    signal: str = Field(description="Name of the backend signal (see `abstractor plugins show BACKEND`).")
+
+
+class Channel(SignalChannel):
+    """A backend signal assigned to the recurrent state."""
+
+    circular: bool | None = Field(
+        default=None,
+        description="Unwrap per episode before differencing; defaults to the signal's catalog entry.",
+    )
+
+
+class ActionChannel(SignalChannel):
+    """A backend command signal used as a model input."""
+
+    range: tuple[float, float] | None = Field(
+        default=None, description="Allowed [low, high]; defaults to the command signal's bounds."
+    )
+
+
+class ContextVariable(StrictModel):
+    """A categorical regime label fed to the model, never to the policy."""
+
+    values: tuple[Identifier, ...] = Field(min_length=1, description="The categories, in code order.")
+    encoding: Literal["one_hot"] = Field(default="one_hot", description="How a value becomes a code.")
+
+
+class Collection(StrictModel):
+    """How the dataset is collected from the backend."""
+
+    excitation: ExcitationSection = Field(description="The command generator.")
+    episodes: dict[str, PositiveInt] = Field(description="Number of episodes to record per regime.")
+    warmup_s: Annotated[float, Field(ge=0)] = Field(
+        default=1.0, description="Seconds simulated and discarded before recording starts."
+    )
+    val_ratio: Annotated[float, Field(gt=0, lt=1)] = Field(
+        default=0.2, description="Fraction of episodes in the validation split (by episode id)."
+    )
+    seed: int = Field(default=0, description="Base seed; episode seeds derive from it and the episode id.")
+    workers: PositiveInt = Field(default=2, description="Parallel collector processes.")
+
+
+class Training(StrictModel):
+    """The NRD training recipe."""
+
+    loss: Literal["huber", "mse"] = Field(default="huber", description="Per-element loss.")
+    huber_delta: PositiveFloat = Field(default=1.0, description="Huber threshold in normalized units.")
+    channel_weights: Literal["none", "equal_domain_combined_std", "explicit"] = Field(
+        default="none", description="Per-channel loss weights."
+    )
+    explicit_weights: dict[str, PositiveFloat] = Field(
+        default_factory=dict, description="Weight per state channel when channel_weights is 'explicit'."
+    )
+    domain_mix: dict[str, Fraction] = Field(
+        default_factory=dict, description="Fixed fraction of each batch drawn from each regime; sums to 1."
+    )
+    batch_size: PositiveInt = Field(default=64, description="Windows per optimisation step.")
+    epochs: PositiveInt = Field(default=10, description="Number of epochs.")
+    batches_per_epoch: PositiveInt = Field(default=200, description="Optimisation steps per epoch.")
+    lr: PositiveFloat = Field(default=3e-4, description="Peak learning rate.")
+    lr_min: PositiveFloat = Field(default=3e-5, description="Learning rate at the end of the cosine decay.")
+    warmup_steps: Annotated[int, Field(ge=0)] = Field(default=1000, description="Linear warm-up steps.")
+    weight_decay: Annotated[float, Field(ge=0)] = Field(
+        default=0.1, description="AdamW weight decay on >=2-D non-bias tensors."
+    )
+    betas: tuple[Fraction, Fraction] = Field(default=(0.9, 0.95), description="AdamW betas.")
+    grad_clip: PositiveFloat = Field(default=1.0, description="Gradient-norm clip.")
+    precision: Literal["fp32", "bf16"] = Field(default="fp32", description="Autocast precision.")
+    compile: bool = Field(default=False, description="Wrap the model in torch.compile.")
+    seed: int = Field(default=0, description="Seed of initialisation and window sampling.")
+
+
+class Selection(StrictModel):
+    """Checkpoint selection by open-loop rollout error."""
+
+    metric: Literal["err_per_distance"] = Field(
+        default="err_per_distance", description="Trajectory RMSE divided by mean ground-truth path length."
+    )
+    horizons_s: tuple[PositiveFloat, ...] = Field(
+        default=(10.0,), min_length=1, description="Rollout horizons; the first one is scored."
+    )
+    balance: dict[str, Fraction] = Field(
+        default_factory=dict, description="Weight of each regime in the score S; sums to 1."
+    )
+    episodes_per_regime: PositiveInt = Field(
+        default=12, description="Held-out episodes rolled out per regime, round-robin over families."
+    )
+    min_distance_m: Annotated[float, Field(ge=0)] = Field(
+        default=0.5, description="Guard: episodes whose ground-truth path is shorter are not scored."
+    )
+
+
+class Transfer(StrictModel):
+    """Closed-loop evaluation of the policy in the backend."""
+
+    regimes: tuple[str, ...] = Field(
+        default=(), description="Regimes evaluated; empty means every regime, held-out ones included."
+    )
+    references_per_regime: PositiveInt = Field(
+        default=20, description="Evaluation references or goals per regime."
+    )
+    seed: int = Field(default=12345, description="Seed of the evaluation battery.")
+
+
+class Search(StrictModel):
+    """The candidate space of `abstractor search`."""
+
+    groups: dict[Identifier, tuple[str, ...]] = Field(
+        default_factory=dict, description="Optional channel groups: each is kept or dropped as a whole."
+    )
+    context: tuple[bool, ...] = Field(
+        default=(True,), min_length=1, description="Whether the context code is fed to the model."
+    )
+    history: tuple[PositiveInt, ...] = Field(
+        default=(), description="Candidate model context lengths; empty keeps the model's."
+    )
+    model_sizes: dict[Identifier, dict[str, Any]] = Field(
+        default_factory=dict, description="Named overrides of the model params to choose from."
+    )
+    n_trials: PositiveInt = Field(default=20, description="Trials per search worker.")
+    storage: str | None = Field(
+        default=None, description="Optuna storage URL; defaults to a file in the run directory."
+    )
+
+
+class AbstractionSpec(StrictModel):
+    """A robot abstraction: which signals are state, action and context, and how to learn it."""
+
+    name: Identifier = Field(description="Name of the abstraction; names the run directory.")
+    description: str = Field(default="", description="Free text.")
+    extends: str | None = Field(
+        default=None, description="Path of a base spec (relative to this file) that this one overrides."
+    )
+    backend: BackendSection = Field(description="The high-fidelity simulator the data comes from.")
+    regimes: dict[Identifier, Regime] = Field(min_length=1, description="Operating regimes by name.")
+    sample_dt: PositiveFloat = Field(description="Seconds between recorded samples and model steps.")
+    state: tuple[Channel, ...] = Field(min_length=1, description="The recurrent state z, in order.")
+    action: tuple[ActionChannel, ...] = Field(min_length=1, description="The action a, in order.")
+    context: dict[Identifier, ContextVariable] = Field(
+        default_factory=dict, description="Context variables c by name, in code order."
+    )
+    derived: dict[Identifier, DerivedSection] = Field(
+        default_factory=dict, description="Analytic outputs y = G(z) by name."
+    )
+    collection: Collection | None = Field(default=None, description="Dataset collection.")
+    model: ModelSection | None = Field(default=None, description="The NRD model.")
+    training: Training = Field(default_factory=Training, description="How the NRD model is trained.")
+    selection: Selection = Field(default_factory=Selection, description="Checkpoint selection.")
+    task: TaskSection | None = Field(default=None, description="The RL task.")
+    shield: ShieldSection | None = Field(default=None, description="A safety filter on actions.")
+    learner: LearnerSection | None = Field(default=None, description="The policy learner.")
+    transfer: Transfer = Field(default_factory=Transfer, description="Closed-loop transfer evaluation.")
+    search: Search | None = Field(default=None, description="Candidate abstractions for `abstractor search`.")
+    profiles: dict[Identifier, dict[str, Any]] = Field(
+        default_factory=dict,
+        description="Named partial specs merged over this one on request (`--profile smoke`).",
+    )
+
+    def plugin_sections(self) -> list[tuple[tuple[str | int, ...], PluginSection]]:
+        """Every plugin section with its field path."""
+        sections: list[tuple[tuple[str | int, ...], PluginSection]] = [(("backend",), self.backend)]
+        if self.collection is not None:
+            sections.append((("collection", "excitation"), self.collection.excitation))
+        sections += [(("derived", name), section) for name, section in self.derived.items()]
+        for key in ("model", "task", "shield", "learner"):
+            section = getattr(self, key)
+            if section is not None:
+                sections.append(((key,), section))
+        return sections
+
+    @property
+    def training_regimes(self) -> tuple[str, ...]:
+        """Regimes that are not held out, in declaration order."""
+        return tuple(name for name, regime in self.regimes.items() if not regime.held_out)

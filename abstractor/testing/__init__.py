@@ -1,0 +1,34 @@
+"""Contract test suites, one per plugin kind, for plugin authors' tests to subclass.
+
+Example::
+
+    from abstractor.testing import BackendContract
+
+    class TestMyBackend(BackendContract):
+        plugin_name = "my.backend"
+        params = {"model": "tiny"}
+"""
+
+from abstractor.testing.contracts import (
+    BackendContract,
+    DerivedContract,
+    ExcitationContract,
+    LearnerContract,
+    ModelContract,
+    PluginContract,
+    ShieldContract,
+    TaskContract,
+    contract_for,
+)
+
+__all__ = [
+    "BackendContract",
+    "DerivedContract",
+    "ExcitationContract",
+    "LearnerContract",
+    "ModelContract",
+    "PluginContract",
+    "ShieldContract",
+    "TaskContract",
+    "contract_for",
+]

@@ -1,0 +1,252 @@
+"""The contract suites. Subclass one, set `plugin_name` (and `params`), and pytest runs its checks."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from pydantic import BaseModel
+
+from abstractor import registry as reg
+from abstractor.contracts.backend import Backend, Signal, SignalCatalog, Simulation, StepInfo
+from abstractor.contracts.derived import Derived
+from abstractor.contracts.excitation import Excitation, Maneuver
+from abstractor.contracts.model import DynamicsModel
+
+
+class PluginContract:
+    """Checks every plugin kind shares: registration, a params model, a docstring."""
+
+    kind: ClassVar[str] = ""
+    plugin_name: ClassVar[str] = ""
+    params: ClassVar[dict[str, Any]] = {}
+
+    @property
+    def info(self) -> reg.PluginInfo:
+        return reg.registry(self.kind).get(self.plugin_name)
+
+    def validated_params(self) -> BaseModel:
+        return self.info.params.model_validate(self.params)
+
+    def test_registered(self) -> None:
+        assert self.plugin_name, "set plugin_name on the contract subclass"
+        assert self.info.kind == self.kind
+
+    def test_params_model_is_strict(self) -> None:
+        assert self.info.params.model_config.get("extra") == "forbid", (
+            "params models must forbid unknown keys"
+        )
+        self.validated_params()
+
+    def test_has_summary(self) -> None:
+        assert self.info.summary, "the plugin class needs a docstring; its first line is shown in listings"
+
+
+class BackendContract(PluginContract):
+    """A backend: catalog, construction of a simulator per regime, determinism."""
+
+    kind = "backend"
+    regime: ClassVar[dict[str, Any]] = {}
+    sample_dt: ClassVar[float] = 0.01
+    steps: ClassVar[int] = 20
+
+    def backend(self) -> Backend:
+        backend = self.info.obj(self.validated_params())
+        assert isinstance(backend, Backend)
+        return backend
+
+    def simulation(self, seed: int = 0) -> Simulation:
+        backend = self.backend()
+        sim = backend.make(backend.regime_params.model_validate(self.regime), seed, self.sample_dt)
+        assert isinstance(sim, Simulation)
+        sim.reset()
+        return sim
+
+    def command_sequence(self, catalog: SignalCatalog) -> np.ndarray:
+        commands = catalog.of_kind("command")
+        rng = np.random.default_rng(7)
+        low = np.array([s.bounds[0] if s.bounds else -1.0 for s in commands])
+        high = np.array([s.bounds[1] if s.bounds else 1.0 for s in commands])
+        return rng.uniform(low, high, size=(self.steps, len(commands)))
+
+    def rollout(self, seed: int) -> np.ndarray:
+        sim = self.simulation(seed)
+        commands = self.command_sequence(self.backend().catalog())
+        rows = [sim.read()]
+        for command in commands:
+            info = sim.step(command)
+            assert isinstance(info, StepInfo)
+            assert not info.unstable, f"unstable under bounded random commands: {info.reason}"
+            rows.append(sim.read())
+        sim.close()
+        return np.stack(rows)
+
+    def test_catalog(self) -> None:
+        catalog = self.backend().catalog()
+        assert len(catalog) > 0
+        assert len(catalog.of_kind("command")) > 0, "a backend needs at least one command signal"
+        for signal in catalog:
+            assert isinstance(signal, Signal)
+            assert signal.unit and signal.description, f"{signal.name} needs a unit and a description"
+            if signal.bounds is not None:
+                assert signal.bounds[0] < signal.bounds[1], f"{signal.name}: bounds must be ordered"
+
+    def test_read_is_finite_float64_catalog_vector(self) -> None:
+        data = self.rollout(seed=0)
+        assert data.dtype == np.float64
+        assert data.shape == (self.steps + 1, len(self.backend().catalog()))
+        assert np.isfinite(data).all()
+
+    def test_same_seed_same_data(self) -> None:
+        np.testing.assert_array_equal(self.rollout(seed=3), self.rollout(seed=3))
+
+    def test_commands_are_reported(self) -> None:
+        catalog = self.backend().catalog()
+        columns = [catalog.index(s.name) for s in catalog.of_kind("command")]
+        sim = self.simulation()
+        command = self.command_sequence(catalog)[0]
+        sim.step(command)
+        np.testing.assert_allclose(sim.read()[columns], command, atol=1e-9)
+        sim.close()
+
+
+class ExcitationContract(PluginContract):
+    """An excitation: seeded, in bounds, finite, from its declared families."""
+
+    kind = "excitation"
+    commands: ClassVar[SignalCatalog] = SignalCatalog(
+        (
+            Signal("cmd.a", "1", "a symmetric command", "command", bounds=(-1.0, 1.0)),
+            Signal("cmd.b", "1", "a one-sided command", "command", bounds=(0.0, 1.0)),
+        )
+    )
+    sample_dt: ClassVar[float] = 0.01
+
+    def excitation(self) -> Excitation:
+        excitation = self.info.obj(self.validated_params())
+        assert isinstance(excitation, Excitation)
+        return excitation
+
+    def draw(self, seed: int) -> Maneuver:
+        return self.excitation().episode(np.random.default_rng(seed), self.commands, self.sample_dt)
+
+    def test_shape_bounds_family(self) -> None:
+        excitation = self.excitation()
+        for seed in range(8):
+            maneuver = self.draw(seed)
+            assert maneuver.commands.ndim == 2 and maneuver.commands.shape[1] == len(self.commands)
+            assert maneuver.commands.shape[0] > 0
+            assert np.isfinite(maneuver.commands).all()
+            for j, signal in enumerate(self.commands):
+                if signal.bounds:
+                    assert maneuver.commands[:, j].min() >= signal.bounds[0] - 1e-12
+                    assert maneuver.commands[:, j].max() <= signal.bounds[1] + 1e-12
+            assert maneuver.family in excitation.families()
+
+    def test_seeded(self) -> None:
+        first, second = self.draw(11), self.draw(11)
+        np.testing.assert_array_equal(first.commands, second.commands)
+        assert first.family == second.family
+
+
+class DerivedContract(PluginContract):
+    """A derived output: declared names, batched shapes, rows independent, deterministic."""
+
+    kind = "derived"
+    dt: ClassVar[float] = 0.01
+    batch: ClassVar[int] = 5
+    steps: ClassVar[int] = 10
+
+    def derived(self) -> Derived:
+        plugin = self.info.obj(self.validated_params(), self.dt)
+        assert isinstance(plugin, Derived)
+        return plugin
+
+    def run(self, z: torch.Tensor) -> torch.Tensor:
+        plugin = self.derived()
+        plugin.reset(torch.zeros(z.shape[1], len(plugin.outputs()), dtype=z.dtype))
+        return torch.stack([plugin.step(z_t) for z_t in z])
+
+    def inputs(self) -> torch.Tensor:
+        generator = torch.Generator().manual_seed(0)
+        n = len(self.derived().inputs())
+        return torch.randn(self.steps, self.batch, n, generator=generator, dtype=torch.float64)
+
+    def test_names(self) -> None:
+        plugin = self.derived()
+        for names in (plugin.inputs(), plugin.outputs()):
+            assert names and len(set(names)) == len(names)
+
+    def test_batched_and_row_independent(self) -> None:
+        z = self.inputs()
+        out = self.run(z)
+        assert out.shape == (self.steps, self.batch, len(self.derived().outputs()))
+        assert torch.isfinite(out).all()
+        alone = self.run(z[:, 2:3])
+        torch.testing.assert_close(out[:, 2:3], alone)
+        torch.testing.assert_close(out, self.run(z))
+
+
+class ModelContract(PluginContract):
+    """A dynamics model: shapes and causality."""
+
+    kind = "model"
+    n_state: ClassVar[int] = 4
+    n_action: ClassVar[int] = 2
+    n_context: ClassVar[int] = 2
+
+    def model(self) -> DynamicsModel:
+        torch.manual_seed(0)
+        model = self.info.obj(self.validated_params(), self.n_state, self.n_action, self.n_context)
+        assert isinstance(model, DynamicsModel)
+        return model.eval()
+
+    def test_shape(self) -> None:
+        model = self.model()
+        time = min(8, model.context_length)
+        out = model(torch.randn(3, time, model.token_dim))
+        assert out.shape == (3, time, self.n_state)
+
+    def test_causal(self) -> None:
+        model = self.model()
+        time = min(8, model.context_length)
+        tokens = torch.randn(2, time, model.token_dim)
+        changed = tokens.clone()
+        changed[:, -1] += 5.0
+        with torch.no_grad():
+            torch.testing.assert_close(model(tokens)[:, :-1], model(changed)[:, :-1])
+
+
+class TaskContract(PluginContract):
+    """A task (its behavioural checks arrive with the TaskEnv)."""
+
+    kind = "task"
+
+
+class ShieldContract(PluginContract):
+    """A shield (its behavioural checks arrive with the first shield)."""
+
+    kind = "shield"
+
+
+class LearnerContract(PluginContract):
+    """A learner (its behavioural checks arrive with the first learner)."""
+
+    kind = "learner"
+
+
+_SUITES: dict[str, type[PluginContract]] = {
+    "backend": BackendContract,
+    "excitation": ExcitationContract,
+    "derived": DerivedContract,
+    "model": ModelContract,
+    "task": TaskContract,
+    "shield": ShieldContract,
+    "learner": LearnerContract,
+}
+
+
+def contract_for(kind: str) -> type[PluginContract]:
+    """The contract suite of plugin `kind`."""
+    return _SUITES[reg.registry(kind).kind]

@@ -1,0 +1,1 @@
+"""Built-in plugins. Importing this package registers them (it is this distribution's entry point)."""

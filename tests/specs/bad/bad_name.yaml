@@ -1,0 +1,3 @@
+# expect: name | should match pattern
+extends: ../good/toy.yaml
+name: my spec  # <--

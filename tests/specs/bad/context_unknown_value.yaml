@@ -1,0 +1,6 @@
+# expect: regimes.rough.context.surface | did you mean 'slick'
+extends: ../good/toy.yaml
+regimes:
+  rough:
+    context:
+      surface: slik  # <--

@@ -1,0 +1,5 @@
+# expect: training.epochs | duplicate key
+extends: ../good/toy.yaml
+training:
+  epochs: 3
+  epochs: 4  # <--

@@ -1,0 +1,2 @@
+# expect: <spec> | must be a YAML mapping
+- name: toy  # <--

@@ -1,0 +1,5 @@
+# expect: derived.heading.plugin | did you mean 'toy.heading'
+extends: ../good/toy.yaml
+derived:
+  heading:
+    plugin: toy.headin  # <--

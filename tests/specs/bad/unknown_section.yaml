@@ -1,0 +1,3 @@
+# expect: modle | did you mean 'model'
+extends: ../good/toy.yaml
+modle: {plugin: x}  # <--

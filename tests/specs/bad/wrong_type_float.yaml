@@ -1,0 +1,3 @@
+# expect: sample_dt | valid number
+extends: ../good/toy.yaml
+sample_dt: fast  # <--

@@ -1,0 +1,5 @@
+# expect: <spec> | YAML syntax error
+name: toy
+backend:
+  plugin: toy.cart
+   params: {}  # <--

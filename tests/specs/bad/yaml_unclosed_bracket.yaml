@@ -1,0 +1,4 @@
+# expect: <spec> | YAML syntax error
+name: toy
+backend: {plugin: toy.cart
+regimes: {a: {}}  # <--

@@ -1,0 +1,25 @@
+"""Every built-in plugin passes its kind's contract suite (the suite is generated per plugin)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from abstractor import registry as reg
+from abstractor.testing import contract_for
+
+BUILTINS = [info for kind in reg.KINDS for info in reg.registry(kind) if info.origin == "built-in"]
+
+# Plugins whose default params are too heavy for the contract run set lighter ones here.
+CONTRACT_SETTINGS: dict[str, dict[str, Any]] = {}
+
+for _info in BUILTINS:
+    _suite = contract_for(_info.kind)
+    _name = "Test_" + _info.kind + "_" + _info.name.replace(".", "_")
+    globals()[_name] = type(
+        _name, (_suite,), {"plugin_name": _info.name, **CONTRACT_SETTINGS.get(_info.name, {})}
+    )
+
+
+def test_builtins_are_marked_built_in() -> None:
+    for info in BUILTINS:
+        assert info.obj.__module__.startswith("plugins"), info
