@@ -6,11 +6,15 @@ from typing import Any
 
 from abstractor import registry as reg
 from abstractor.testing import contract_for
+from tests.plugins.test_vehicle_maneuvers import DRIVER
 
 BUILTINS = [info for kind in reg.KINDS for info in reg.registry(kind) if info.origin == "built-in"]
 
 # Plugins whose default params are too heavy for the contract run set lighter ones here.
-CONTRACT_SETTINGS: dict[str, dict[str, Any]] = {}
+CONTRACT_SETTINGS: dict[str, dict[str, Any]] = {
+    "vehicle_maneuvers": {"commands": DRIVER},
+    "mujoco.vehicle": {"params": {"settle_s": 0.2}, "steps": 10},
+}
 
 for _info in BUILTINS:
     _suite = contract_for(_info.kind)

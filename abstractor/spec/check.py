@@ -321,7 +321,7 @@ class _CrossChecker:
                 key: str | int = i if isinstance(names, tuple) else name
                 if name not in regimes:
                     self.error((*path, key), f"unknown regime '{name}'{did_you_mean(name, regimes)}")
-                elif regimes[name].held_out and path[0] != "transfer":
+                elif regimes[name].held_out and path[0] in ("training", "selection"):
                     self.error((*path, key), f"regime '{name}' is held out and cannot be used here")
         for path, fractions in (
             (("training", "domain_mix"), self.spec.training.domain_mix),

@@ -1,0 +1,3 @@
+"""Built-in excitation plugins (importing this registers them)."""
+
+from plugins.excitation import vehicle_maneuvers  # noqa: F401

@@ -1,0 +1,3 @@
+"""The MuJoCo wheeled-vehicle backend (HMMWV-class) and its terrains."""
+
+from plugins.vehicle import backend  # noqa: F401

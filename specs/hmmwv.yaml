@@ -1,0 +1,86 @@
+# Case study I of the NRD paper: an HMMWV-class vehicle, the paper's 15-D reduced state.
+name: hmmwv
+description: >
+  HMMWV-class 4WD vehicle on rigid flat ground and SCM deformable soil (training regimes) and on
+  bumpy rigid ground (held out, zero-shot). State: body velocities, roll/pitch, body rates, the four
+  normal forces and the four wheel speeds; action: steering, throttle, braking; context: terrain.
+backend:
+  plugin: mujoco.vehicle
+  params: {vehicle: hmmwv, physics_dt: 0.002}
+regimes:
+  flat:
+    backend: {terrain: flat}
+    context: {terrain: rigid}
+  soft:
+    backend: {terrain: soft_soil, soil: hmmwv_demo}
+    context: {terrain: deformable}
+    # Gentler and shorter on soil: 12-18 s episodes, reduced top speed and steering.
+    excitation: {duration_min_s: 12.0, duration_max_s: 18.0, throttle_scale: 0.7, steering_scale: 0.7}
+  bumpy:
+    backend: {terrain: bumpy, bump_amplitude: 0.3}
+    context: {terrain: rigid}
+    held_out: true
+sample_dt: 0.01
+state:
+  - {name: vx, signal: chassis.vel_body.x}
+  - {name: vy, signal: chassis.vel_body.y}
+  - {name: roll, signal: chassis.roll}
+  - {name: pitch, signal: chassis.pitch}
+  - {name: wx, signal: chassis.ang_vel_body.x}
+  - {name: wy, signal: chassis.ang_vel_body.y}
+  - {name: wz, signal: chassis.ang_vel_body.z}
+  - {name: Fz_fl, signal: wheel.fl.normal_force}
+  - {name: Fz_fr, signal: wheel.fr.normal_force}
+  - {name: Fz_rl, signal: wheel.rl.normal_force}
+  - {name: Fz_rr, signal: wheel.rr.normal_force}
+  - {name: w_fl, signal: wheel.fl.omega}
+  - {name: w_fr, signal: wheel.fr.omega}
+  - {name: w_rl, signal: wheel.rl.omega}
+  - {name: w_rr, signal: wheel.rr.omega}
+action:
+  - {name: steering, signal: driver.steering}
+  - {name: throttle, signal: driver.throttle}
+  - {name: braking, signal: driver.braking}
+context:
+  terrain: {values: [rigid, deformable]}
+collection:
+  excitation:
+    plugin: vehicle_maneuvers
+    params: {duration_min_s: 20.0, duration_max_s: 20.0}
+  # CPU-sized default: a few minutes on 2 cores.
+  episodes: {flat: 120, soft: 40, bumpy: 20}
+  warmup_s: 1.0
+  val_ratio: 0.2
+  seed: 0
+  workers: 2
+training:
+  loss: huber
+  channel_weights: equal_domain_combined_std
+  domain_mix: {flat: 0.75, soft: 0.25}
+  batch_size: 64
+selection:
+  horizons_s: [10.0]
+  balance: {flat: 0.5, soft: 0.5}
+  episodes_per_regime: 12
+transfer:
+  references_per_regime: 20
+search:
+  groups:
+    normal_forces: [Fz_fl, Fz_fr, Fz_rl, Fz_rr]
+    wheel_speeds: [w_fl, w_fr, w_rl, w_rr]
+  context: [true, false]
+profiles:
+  smoke:
+    backend: {params: {settle_s: 0.5}}
+    regimes:
+      soft: {excitation: {duration_min_s: 4.0, duration_max_s: 4.0}}
+    collection:
+      excitation: {params: {duration_min_s: 4.0, duration_max_s: 4.0}}
+      episodes: {flat: 4, soft: 2, bumpy: 2}
+      warmup_s: 0.5
+    selection: {horizons_s: [2.0], episodes_per_regime: 1}
+    transfer: {references_per_regime: 2}
+  paper:
+    # The paper's dataset sizes (82k flat / 2k soil episodes) and training budget; needs a cluster-sized collection.
+    collection: {episodes: {flat: 82000, soft: 2000, bumpy: 20}, workers: 16}
+    training: {epochs: 80, batches_per_epoch: 2000}
