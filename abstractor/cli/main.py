@@ -7,8 +7,9 @@ from typing import Annotated
 import typer
 
 from abstractor import __version__
-from abstractor.cli import plugins, spec
+from abstractor.cli import collect, plugins, spec
 from abstractor.cli.common import state
+from abstractor.cli.render import render
 
 app = typer.Typer(
     name="abstractor",
@@ -18,6 +19,8 @@ app = typer.Typer(
 )
 app.add_typer(spec.app, name="spec")
 app.add_typer(plugins.app, name="plugins")
+app.command()(render)
+app.command("collect")(collect.collect_command)
 
 
 def _version(value: bool) -> None:

@@ -1,0 +1,153 @@
+"""Where episodes are simulated: in this process, or fanned out over local worker processes.
+
+An `Executor` takes a picklable `CollectionJob` and episode tasks and yields `EpisodeResult`s as
+they complete, in any order; only the caller writes them to the dataset. A cluster executor (Ray,
+Dask) implements the same interface: ship the job once per worker, run `EpisodeRunner.run`.
+"""
+
+from __future__ import annotations
+
+import abc
+import multiprocessing
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+from pydantic import BaseModel
+
+from abstractor import registry as reg
+from abstractor.data.episodes import CollectionError, EpisodeResult, EpisodeRunner
+from abstractor.spec.models import AbstractionSpec
+
+EpisodeTask = tuple[int, str]
+"""(episode id, regime)."""
+
+
+@dataclass(frozen=True)
+class CollectionJob:
+    """Everything a worker needs, picklable.
+
+    Attributes:
+        spec_json: The resolved spec as JSON.
+        plugins: (kind, name, class, params model) of the backend and the excitation. Classes pickle
+            by reference, so a worker imports their modules; plugins registered at run time (in a
+            test, a notebook) are registered again in the worker under the same name.
+        max_attempts: Attempts per episode before collection fails.
+    """
+
+    spec_json: str
+    plugins: tuple[tuple[str, str, Any, type[BaseModel]], ...]
+    max_attempts: int
+
+    @classmethod
+    def of(cls, spec: AbstractionSpec, max_attempts: int) -> CollectionJob:
+        """The job collecting `spec`, with its plugins looked up in this process's registry."""
+        assert spec.collection is not None
+        plugins = []
+        for kind, section in (("backend", spec.backend), ("excitation", spec.collection.excitation)):
+            info = reg.registry(kind).get(section.plugin)
+            plugins.append((kind, info.name, info.obj, info.params))
+        return cls(spec.model_dump_json(), tuple(plugins), max_attempts)
+
+    def runner(self) -> EpisodeRunner:
+        """Register the job's plugins where missing and build an `EpisodeRunner`."""
+        for kind, name, obj, params in self.plugins:
+            registry = reg.registry(kind)
+            if name not in registry:
+                registry.add(name, obj, params=params)
+        return EpisodeRunner(AbstractionSpec.model_validate_json(self.spec_json), self.max_attempts)
+
+
+class Executor(abc.ABC):
+    """Runs episode tasks of one job and yields their results as they complete."""
+
+    @abc.abstractmethod
+    def run(self, job: CollectionJob, tasks: Sequence[EpisodeTask]) -> Iterator[EpisodeResult]:
+        """Yield one `EpisodeResult` per task, in completion order.
+
+        Raises:
+            Whatever a task raised (`CollectionError`, `UsageError`, a plugin's bug), after the
+            results that completed before it.
+        """
+
+
+class SerialExecutor(Executor):
+    """Simulates the episodes one after the other in this process."""
+
+    def run(self, job: CollectionJob, tasks: Sequence[EpisodeTask]) -> Iterator[EpisodeResult]:
+        runner = job.runner()
+        for episode_id, regime in tasks:
+            yield runner.run(episode_id, regime)
+
+
+_worker_runner: EpisodeRunner | None = None
+
+
+def _init_worker(job: CollectionJob) -> None:
+    global _worker_runner
+    # Ctrl-C is the parent's to handle: it stops submitting and lets running episodes finish.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+    _worker_runner = job.runner()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker when the collecting process dies (``kill -9``): nothing else would."""
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
+
+
+def _run_in_worker(task: EpisodeTask) -> EpisodeResult:
+    assert _worker_runner is not None, "worker was not initialised"
+    return _worker_runner.run(*task)
+
+
+class ProcessExecutor(Executor):
+    """Fans episodes out over local processes; each builds its own backend once.
+
+    Args:
+        workers: Number of processes.
+        start_method: "spawn" or "forkserver" (never "fork": simulators and threads do not survive it).
+        in_flight: Tasks queued per worker; bounds the results held in memory.
+    """
+
+    def __init__(self, workers: int, start_method: str = "spawn", in_flight: int = 2) -> None:
+        self.workers = workers
+        self.start_method = start_method
+        self.in_flight = in_flight
+
+    def run(self, job: CollectionJob, tasks: Sequence[EpisodeTask]) -> Iterator[EpisodeResult]:
+        context = multiprocessing.get_context(self.start_method)
+        pending = list(reversed(tasks))
+        running: set[Future[EpisodeResult]] = set()
+        with ProcessPoolExecutor(
+            self.workers, mp_context=context, initializer=_init_worker, initargs=(job,)
+        ) as pool:
+            try:
+                while pending or running:
+                    while pending and len(running) < self.workers * self.in_flight:
+                        running.add(pool.submit(_run_in_worker, pending.pop()))
+                    done, running = wait(running, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        try:
+                            result = future.result()
+                        except BrokenProcessPool as exc:
+                            raise CollectionError(
+                                f"a collector process died ({exc}); rerun to resume, or use --workers 1 "
+                                "to see the failure in this process"
+                            ) from None
+                        yield result
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+
+
+def local_executor(workers: int) -> Executor:
+    """`SerialExecutor` for one worker, else a `ProcessExecutor`."""
+    return SerialExecutor() if workers <= 1 else ProcessExecutor(workers)

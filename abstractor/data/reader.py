@@ -1,0 +1,125 @@
+"""Reading a complete dataset: its catalog, its episode table and episodes, out of core."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+from zarr.storage import LocalStore
+
+from abstractor.contracts.backend import Signal, SignalCatalog
+from abstractor.data.dataset import EpisodeRecord, episode_name, read_index, read_root
+from abstractor.errors import UsageError
+
+
+def catalog_from_attrs(signals: Sequence[dict[str, Any]]) -> SignalCatalog:
+    """The `SignalCatalog` stored in a dataset's root attribute "signals"."""
+    return SignalCatalog(
+        tuple(
+            Signal(
+                name=s["name"],
+                unit=s["unit"],
+                description=s["description"],
+                kind=s["kind"],
+                circular=s["circular"],
+                bounds=None if s["bounds"] is None else (float(s["bounds"][0]), float(s["bounds"][1])),
+            )
+            for s in signals
+        )
+    )
+
+
+class Dataset:
+    """A complete, validated dataset opened read-only; episode arrays are read on demand.
+
+    Args:
+        path: The ``dataset.zarr`` directory.
+        key: The collection key it must have been collected under (`collection_key(spec)`), if any.
+
+    Raises:
+        UsageError: `path` is not a complete abstractor dataset, or not one of `key`.
+    """
+
+    def __init__(self, path: str | Path, key: str | None = None) -> None:
+        self.path = Path(path)
+        self.attrs: dict[str, Any] = read_root(self.path)
+        if key is not None and self.attrs["collection_key"] != key:
+            raise UsageError(
+                f"{self.path} was collected for another spec (collection key "
+                f"{self.attrs['collection_key']}, expected {key})"
+            )
+        if not self.attrs["complete"]:
+            raise UsageError(
+                f"dataset {self.path} is incomplete; run `abstractor collect` again to finish it"
+            )
+        try:
+            self.catalog = catalog_from_attrs(self.attrs["signals"])
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise UsageError(
+                f"{self.path} is a corrupt dataset: its signal catalog is unreadable ({exc})"
+            ) from None
+        self.command_names: tuple[str, ...] = tuple(self.attrs["commands"])
+        self.episodes: tuple[EpisodeRecord, ...] = tuple(read_index(self.path, self.attrs["episodes"]))
+        self._root = zarr.open_group(store=LocalStore(self.path, read_only=True), mode="r", zarr_format=3)
+
+    @property
+    def sample_dt(self) -> float:
+        """Seconds between samples."""
+        return float(self.attrs["sample_dt"])
+
+    @property
+    def regimes(self) -> tuple[str, ...]:
+        """Names of the regimes that have episodes, sorted."""
+        return tuple(sorted({record.regime for record in self.episodes}))
+
+    @property
+    def collection_key(self) -> str:
+        """The key of the collection stage that wrote it."""
+        return str(self.attrs["collection_key"])
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def select(self, split: str | None = None, regime: str | None = None) -> tuple[EpisodeRecord, ...]:
+        """Episodes of one split and/or one regime, in id order."""
+        return tuple(
+            r
+            for r in self.episodes
+            if (split is None or r.split == split) and (regime is None or r.regime == regime)
+        )
+
+    def arrays(self, episode_id: int) -> tuple[zarr.Array, zarr.Array]:
+        """The lazy zarr arrays of an episode, for reading windows without loading it.
+
+        Returns:
+            signals of shape (T, n_signals) and commands of shape (T, n_commands).
+        """
+        record = self.episodes[episode_id]
+        group = self._root[f"episodes/{episode_name(episode_id)}"]
+        signals, commands = group["signals"], group["commands"]  # type: ignore[index]
+        expected = ((record.length, len(self.catalog)), (record.length, len(self.command_names)))
+        if not isinstance(signals, zarr.Array) or not isinstance(commands, zarr.Array):
+            raise UsageError(f"{self.path} is a corrupt dataset: episode {episode_id} lacks its arrays")
+        if (signals.shape, commands.shape) != expected:
+            raise UsageError(f"{self.path} is a corrupt dataset: episode {episode_id} has the wrong shape")
+        return signals, commands
+
+    def episode(
+        self, episode_id: int, start: int = 0, stop: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Samples ``start:stop`` of an episode.
+
+        Returns:
+            signals of shape (T, n_signals) and commands of shape (T, n_commands), float64.
+        """
+        signals, commands = self.arrays(episode_id)
+        window = slice(start, stop)
+        return np.asarray(signals[window]), np.asarray(commands[window])
+
+
+def open_dataset(path: str | Path, key: str | None = None) -> Dataset:
+    """Open and validate a complete dataset (see `Dataset`)."""
+    return Dataset(path, key)

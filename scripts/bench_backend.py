@@ -1,0 +1,77 @@
+"""Backend throughput: single-process steps/s and real-time factor per regime, and the speed-up of
+collecting with 2 processes over 1, measured in the same run.
+
+    .venv/bin/python scripts/bench_backend.py specs/hmmwv.yaml [--seconds 5] [--episodes 8]
+
+The stepping loop alone is timed, after an untimed warm-up, in one process (the paper's measure).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import numpy as np
+
+from abstractor import registry as reg
+from abstractor.data.collect import collect
+from abstractor.spec import load_spec
+
+
+def steps_per_second(spec_path: str, seconds: float) -> list[tuple[str, float, float]]:
+    spec = load_spec(spec_path)
+    info = reg.backends.get(spec.backend.plugin)
+    backend = info.obj(info.params.model_validate(spec.backend.params))
+    commands = backend.catalog().of_kind("command")
+    assert spec.collection is not None
+    section = spec.collection.excitation
+    excitation_info = reg.excitations.get(section.plugin)
+    rows = []
+    for name, regime in spec.regimes.items():
+        sim = backend.make(backend.regime_params.model_validate(regime.backend), 0, spec.sample_dt)
+        sim.reset()
+        params = excitation_info.params.model_validate({**section.params, **regime.excitation})
+        maneuver = excitation_info.obj(params).episode(np.random.default_rng(0), commands, spec.sample_dt)
+        warmup = round(1.0 / spec.sample_dt)
+        for command in maneuver.commands[:warmup]:
+            sim.step(command)
+        timed = maneuver.commands[warmup : warmup + round(seconds / spec.sample_dt)]
+        start = time.perf_counter()
+        for command in timed:
+            sim.step(command)
+        wall = time.perf_counter() - start
+        rate = len(timed) / wall
+        rows.append((name, rate, rate * spec.sample_dt))
+    return rows
+
+
+def collection_speedup(spec_path: str, episodes: int) -> tuple[float, float]:
+    spec = load_spec(spec_path, "smoke", [f"collection.episodes.flat={episodes}"])
+    times = []
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as runs:
+            start = time.perf_counter()
+            collect(spec, runs, workers=workers)
+            times.append(time.perf_counter() - start)
+    return times[0], times[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("spec")
+    parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds timed per regime")
+    parser.add_argument("--episodes", type=int, default=8, help="flat episodes per collection run")
+    args = parser.parse_args()
+    print(f"{'regime':<10}{'steps/s':>12}{'real-time factor':>20}")
+    for name, rate, rtf in steps_per_second(args.spec, args.seconds):
+        print(f"{name:<10}{rate:>12.0f}{rtf:>19.2f}x")
+    one, two = collection_speedup(args.spec, args.episodes)
+    print(
+        f"collection of the smoke profile (+{args.episodes} flat episodes): 1 process {one:.1f} s, "
+        f"2 processes {two:.1f} s, speed-up {one / two:.2f}x"
+    )
+
+
+if __name__ == "__main__":
+    main()

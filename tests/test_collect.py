@@ -1,0 +1,409 @@
+"""The collection stage on the toy cart: dataset layout, determinism, splits, resume, refusals."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import pytest
+import zarr
+from pydantic import BaseModel
+from typer.testing import CliRunner
+
+from abstractor import registry as reg
+from abstractor.cli.main import app
+from abstractor.contracts.backend import Simulation, StepInfo
+from abstractor.data import (
+    FORMAT,
+    CollectionError,
+    CollectionProgress,
+    collect,
+    collection_key,
+    dataset_path,
+    episode_plan,
+    episode_seed,
+    open_dataset,
+)
+from abstractor.data.episodes import val_ranks
+from abstractor.errors import UsageError
+from abstractor.runs import spec_hash, stage_key
+from abstractor.spec import AbstractionSpec, load_spec
+from tests.conftest import ROOT, SPECS
+from tests.fixtures.toy_plugins import CartBackend, CartParams, CartRegime, CartSim
+
+TOY = SPECS / "good" / "toy.yaml"
+
+
+def toy(*overrides: str, profile: str | None = "smoke") -> AbstractionSpec:
+    return load_spec(TOY, profile, list(overrides))
+
+
+def tree(path: Path) -> dict[str, bytes]:
+    """Every file under `path` by relative name, with its bytes."""
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+def invoke(*args: str) -> tuple[int, str]:
+    result = CliRunner().invoke(app, list(args))
+    return result.exit_code, result.output
+
+
+# -- test backends: a slow cart (to interrupt) and a flaky one (unstable, NaN, terminating) ----------
+
+
+class SlowCart(CartBackend):
+    """The toy cart, 0.1 s slower to build per episode."""
+
+    def make(self, regime: BaseModel, seed: int, sample_dt: float) -> Simulation:
+        time.sleep(0.1)
+        return super().make(regime, seed, sample_dt)
+
+
+class FlakyRegime(CartRegime):
+    mode: Literal["none", "unstable", "nan", "always", "terminate"] = "none"
+
+
+class FlakyCart(CartBackend):
+    """Unstable or NaN for a third of the seeds, always unstable, or terminating after 10 samples."""
+
+    regime_params = FlakyRegime
+
+    def make(self, regime: BaseModel, seed: int, sample_dt: float) -> Simulation:
+        assert isinstance(regime, FlakyRegime) and isinstance(self.params, CartParams)
+        sim = CartSim(self.params.mass, regime.damping, regime.noise, seed, sample_dt)
+        fails = regime.mode == "always" or (regime.mode in ("unstable", "nan") and seed % 3 == 0)
+        steps = [0]
+        inner_step, inner_read = sim.step, sim.read
+
+        def step(command: np.ndarray) -> StepInfo:
+            steps[0] += 1
+            info = inner_step(command)
+            if fails and regime.mode != "nan" and steps[0] == 55:
+                return StepInfo(unstable=True, reason="test blow-up")
+            if regime.mode == "terminate" and steps[0] == 60:
+                return StepInfo(terminated=True, reason="end stop")
+            return info
+
+        def read() -> np.ndarray:
+            values = inner_read()
+            if fails and regime.mode == "nan" and steps[0] >= 52:
+                values[1] = np.nan
+            return values
+
+        sim.step, sim.read = step, read  # type: ignore[method-assign]
+        return sim
+
+
+@pytest.fixture
+def test_backends() -> Iterator[None]:
+    reg.backends.add("toy.slow_cart", SlowCart, params=CartParams)
+    reg.backends.add("toy.flaky_cart", FlakyCart, params=CartParams)
+    yield
+    reg.backends.remove("toy.slow_cart")
+    reg.backends.remove("toy.flaky_cart")
+
+
+# -- keys, plan, seeds, splits ---------------------------------------------------------------------
+
+
+def test_collection_key_depends_on_collection_sections_only() -> None:
+    base = collection_key(toy())
+    assert len(base) == 16 and base == collection_key(toy())
+    same = ["training.epochs=7", "regimes.rough.context.surface=slick", "collection.workers=7", "model=null"]
+    for override in same:
+        assert collection_key(toy(override)) == base, override
+    other = [
+        "sample_dt=0.01",
+        "regimes.rough.backend.damping=2.0",
+        "collection.seed=1",
+        "backend.params.mass=3.0",
+    ]
+    for override in other:
+        assert collection_key(toy(override)) != base, override
+    assert spec_hash(toy("training.epochs=7")) != spec_hash(toy())
+    # Canonical JSON: the order of mapping keys does not matter.
+    spec = toy()
+    data = spec.model_dump(mode="json")
+    data["regimes"] = dict(reversed(list(data["regimes"].items())))
+    reordered = AbstractionSpec.model_validate_json(json.dumps(data))
+    sections = ("regimes", "collection")
+    assert stage_key(reordered, sections) == stage_key(spec, sections)
+
+
+def test_plan_seeds_and_splits() -> None:
+    spec = toy("collection.episodes={smooth: 10, rough: 5}", "collection.val_ratio=0.2")
+    assert spec.collection is not None
+    plan = episode_plan(spec.collection)
+    assert [p.id for p in plan] == list(range(15)) and plan == episode_plan(spec.collection)
+    assert [p.regime for p in plan] == ["rough"] * 5 + ["smooth"] * 10  # sorted regime names
+    val = [p for p in plan if p.split == "val"]
+    assert {(r, sum(p.regime == r for p in val)) for r in ("rough", "smooth")} == {
+        ("rough", 1),
+        ("smooth", 2),
+    }
+    assert (
+        val_ranks(1, 0.5) == frozenset() and len(val_ranks(2, 0.01)) == 1 and len(val_ranks(100, 0.2)) == 20
+    )
+    seeds = {episode_seed(0, i, a) for i in range(50) for a in range(3)}
+    assert len(seeds) == 150 and all(0 <= s < 2**63 for s in seeds)
+    assert episode_seed(-1, 3, 0) == episode_seed(-1, 3, 0) != episode_seed(1, 3, 0)
+
+
+# -- the dataset ------------------------------------------------------------------------------------
+
+
+def test_dataset_is_self_describing(tmp_path: Path) -> None:
+    spec = toy("collection.episodes={smooth: 4, rough: 2, icy: 1}")
+    report = collect(spec, tmp_path, workers=1)
+    assert report.path == tmp_path / "toy" / f"data-{collection_key(spec)}" / "dataset.zarr"
+    assert report.episodes == {"icy": 1, "rough": 2, "smooth": 4} and not report.up_to_date
+    assert report.transitions == {"icy": 49, "rough": 98, "smooth": 196}  # 2 s - 1 s warm-up at 0.02 s
+    root = zarr.open_group(report.path, mode="r")
+    attrs = root.attrs.asdict()
+    assert (attrs["format"], attrs["format_version"], attrs["complete"]) == (FORMAT, 1, True)
+    assert attrs["collection_key"] == report.key and attrs["spec_sha256"] == spec_hash(spec)
+    assert attrs["spec"]["name"] == "toy" and attrs["backend"] == {
+        "plugin": "toy.cart",
+        "params": {"mass": 2.0},
+        "version": "0",
+    }
+    assert [s["name"] for s in attrs["signals"]][:2] == ["cart.x", "cart.v"]
+    assert attrs["signals"][2]["circular"] and attrs["signals"][4]["bounds"] == [-1.0, 1.0]
+    assert attrs["commands"] == ["cmd.push", "cmd.twist"]
+    icy = next(r for r in attrs["regimes"] if r["name"] == "icy")
+    assert icy == {"name": "icy", "context": {"surface": "slick"}, "held_out": True, "episodes": 1}
+    assert (attrs["sample_dt"], attrs["seed"], attrs["val_ratio"]) == (0.02, 0, 0.2)
+    assert attrs["summary"]["transitions"] == 343
+    assert not (report.path.parent / ".partial").exists()
+
+    data = open_dataset(report.path)
+    assert len(data) == 7 and data.regimes == ("icy", "rough", "smooth") and data.sample_dt == 0.02
+    assert data.catalog.names == tuple(s["name"] for s in attrs["signals"])
+    assert [r.split for r in data.select(regime="smooth")] == ["train", "train", "val", "train"]
+    for record in data.episodes:
+        signals, commands = data.episode(record.id)
+        assert signals.shape == (50, 6) and commands.shape == (50, 2) and signals.dtype == np.float64
+        assert record.seed == episode_seed(0, record.id, 0) and record.family == "steps"
+        # The toy backend reads its commands back: sample t+1 shows the command applied at t.
+        np.testing.assert_array_equal(signals[1:, 4:], commands[:-1])
+    group = root["episodes/000003"]
+    assert group["signals"].chunks == (50, 6) and group.attrs["regime"] == "smooth"  # type: ignore[index]
+    window = data.arrays(3)[0][10:20]
+    np.testing.assert_array_equal(window, data.episode(3, 10, 20)[0])
+
+
+def test_byte_identical_and_worker_independent(tmp_path: Path) -> None:
+    spec = toy("collection.episodes={smooth: 3, rough: 2}")
+    first = collect(spec, tmp_path / "a", workers=1)
+    second = collect(spec, tmp_path / "b", workers=1)
+    code, output = invoke(
+        "collect", str(TOY), "-p", "smoke", "-o", "collection.episodes={smooth: 3, rough: 2}",
+        "--runs-dir", str(tmp_path / "c"), "--workers", "2",
+    )  # fmt: skip
+    assert code == 0, output
+    assert "collected 5 episode(s)" in output and "total" in output
+    third = tmp_path / "c" / first.path.relative_to(tmp_path / "a")
+    assert tree(first.path) == tree(second.path) == tree(third)
+    assert len(tree(first.path)) > 20
+
+
+def test_complete_dataset_is_up_to_date(tmp_path: Path) -> None:
+    spec = toy()
+    report = collect(spec, tmp_path, workers=1)
+    before = {p: p.stat().st_mtime_ns for p in report.path.rglob("*")}
+    started = time.perf_counter()
+    code, output = invoke("collect", str(TOY), "-p", "smoke", "--runs-dir", str(tmp_path))
+    assert code == 0 and "up to date" in output and time.perf_counter() - started < 2
+    assert {p: p.stat().st_mtime_ns for p in report.path.rglob("*")} == before
+
+
+# -- resume -----------------------------------------------------------------------------------------
+
+KILLED_RUN = """
+import sys
+sys.path.insert(0, {root!r})
+from abstractor import registry as reg
+from abstractor.data import collect
+from abstractor.spec import load_spec
+from tests.fixtures.toy_plugins import CartParams
+from tests.test_collect import SlowCart
+reg.backends.add("toy.slow_cart", SlowCart, params=CartParams)
+collect(load_spec({spec!r}, "smoke", {overrides!r}), {runs!r}, workers=1)
+"""
+
+
+@pytest.mark.usefixtures("test_backends")
+def test_resume_after_kill_9(tmp_path: Path) -> None:
+    overrides = ["backend.plugin=toy.slow_cart", "collection.episodes={smooth: 6, rough: 4}"]
+    spec = toy(*overrides)
+    path = dataset_path(spec, tmp_path / "killed")
+    script = KILLED_RUN.format(
+        root=str(ROOT), spec=str(TOY), overrides=overrides, runs=str(tmp_path / "killed")
+    )
+    process = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and process.poll() is None:
+            episodes = path / "episodes"
+            if episodes.is_dir() and len(list(episodes.iterdir())) >= 3:  # zarr.json + 2 episodes
+                break
+            time.sleep(0.005)
+        os.kill(process.pid, signal.SIGKILL)
+    finally:
+        process.wait()
+    assert process.returncode == -signal.SIGKILL
+    left = sorted(p.name for p in (path / "episodes").iterdir() if p.name != "zarr.json")
+    assert 2 <= len(left) < 10 and not zarr.open_group(path, mode="r").attrs["complete"]
+    with pytest.raises(UsageError, match="incomplete"):
+        open_dataset(path)
+    fake = path.parent / ".partial" / "000009"  # a leftover half-written episode
+    fake.mkdir(parents=True, exist_ok=True)
+    (fake / "zarr.json").write_text("{ truncated")
+    progress: list[int] = []
+    report = collect(spec, tmp_path / "killed", progress=lambda state: progress.append(state.done))
+    assert report.collected == 10 - len(left) and progress[0] == len(left) and progress[-1] == 10
+    clean = collect(spec, tmp_path / "clean", workers=1)
+    assert tree(report.path) == tree(clean.path)
+
+
+def test_resume_after_interrupt_with_workers(tmp_path: Path) -> None:
+    spec = toy("collection.episodes={smooth: 4, rough: 2}")
+
+    def interrupt(state: CollectionProgress) -> None:
+        if state.done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        collect(spec, tmp_path / "a", workers=2, progress=interrupt)
+    report = collect(spec, tmp_path / "a", workers=2)
+    assert report.collected == 4
+    assert tree(report.path) == tree(collect(spec, tmp_path / "b", workers=1).path)
+
+
+# -- discarded and terminated episodes --------------------------------------------------------------
+
+
+@pytest.mark.usefixtures("test_backends")
+@pytest.mark.parametrize(
+    ("mode", "reason"), [("unstable", "unstable (test blow-up)"), ("nan", "non-finite cart.v")]
+)
+def test_unstable_episodes_are_discarded_and_counted(tmp_path: Path, mode: str, reason: str) -> None:
+    spec = toy(
+        "backend.plugin=toy.flaky_cart",
+        "collection.episodes={smooth: 6, rough: 6}",
+        f"regimes.rough.backend.mode={mode}",
+    )
+    report = collect(spec, tmp_path, workers=1)
+    data = open_dataset(report.path)
+    rough = data.select(regime="rough")
+    assert report.discarded["smooth"] == {} and report.discarded["rough"] == {
+        reason: sum(r.attempt for r in rough)
+    }
+    assert sum(r.attempt for r in rough) > 0 and all(r.seed % 3 != 0 for r in rough)
+    assert all(r.length == 50 for r in data.episodes)
+    code, output = invoke(
+        "collect", str(TOY), "-p", "smoke", "--runs-dir", str(tmp_path), "-o", "backend.plugin=toy.flaky_cart",
+        "-o", "collection.episodes={smooth: 6, rough: 6}", "-o", f"regimes.rough.backend.mode={mode}",
+    )  # fmt: skip
+    assert code == 0 and "up to date" in output
+
+
+@pytest.mark.usefixtures("test_backends")
+def test_always_unstable_fails_clearly(tmp_path: Path) -> None:
+    spec = toy("backend.plugin=toy.flaky_cart", "regimes.rough.backend.mode=always")
+    with pytest.raises(
+        CollectionError, match=r"episode 0 \(regime 'rough'\) was discarded in all 5 attempts"
+    ):
+        collect(spec, tmp_path, workers=1)
+    code, output = invoke(
+        "collect", str(TOY), "-p", "smoke", "--runs-dir", str(tmp_path), "-o", "backend.plugin=toy.flaky_cart",
+        "-o", "regimes.rough.backend.mode=always", "--workers", "1",
+    )  # fmt: skip
+    assert code == 1 and output.startswith("error: episode 0") and "Traceback" not in output
+
+
+@pytest.mark.usefixtures("test_backends")
+def test_terminated_episodes_keep_their_samples(tmp_path: Path) -> None:
+    spec = toy("backend.plugin=toy.flaky_cart", "regimes.smooth.backend.mode=terminate")
+    data = open_dataset(collect(spec, tmp_path, workers=1).path)
+    smooth, rough = data.select(regime="smooth"), data.select(regime="rough")
+    assert all(r.terminated and r.length == 11 for r in smooth)  # 50 warm-up steps, then 10 steps
+    assert all(not r.terminated and r.length == 50 for r in rough)
+
+
+def test_too_short_maneuver_is_a_usage_error(tmp_path: Path) -> None:
+    code, output = invoke(
+        "collect", str(TOY), "-p", "smoke", "--runs-dir", str(tmp_path), "-o", "collection.warmup_s=2.0"
+    )
+    assert code == 2 and "too short for 100 warm-up steps" in output and "Traceback" not in output
+
+
+# -- refusals ---------------------------------------------------------------------------------------
+
+
+def _interrupted(spec: AbstractionSpec, runs: Path) -> Path:
+    def interrupt(state: CollectionProgress) -> None:
+        if state.done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        collect(spec, runs, workers=1, progress=interrupt)
+    return dataset_path(spec, runs)
+
+
+def _foreign(path: Path) -> None:
+    path.mkdir(parents=True)
+    (path / "notes.txt").write_text("my data")
+
+
+def _plain_zarr(path: Path) -> None:
+    zarr.create_group(path, attributes={"format": "something.else"})
+
+
+def _garbage_metadata(path: Path) -> None:
+    path.mkdir(parents=True)
+    (path / "zarr.json").write_text("{ not json")
+
+
+def _wrong_shape(path: Path) -> None:
+    episode = zarr.open_group(path / "episodes" / "000001", mode="a")
+    episode.create_array("signals", shape=(7, 3), dtype="float64", overwrite=True)
+
+
+def _other_spec(path: Path) -> None:
+    other = collect(toy("collection.seed=5"), path.parents[3] / "other", workers=1)
+    path.parent.mkdir(parents=True)
+    other.path.rename(path)
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (_foreign, "is not an abstractor dataset (its zarr metadata is unreadable"),
+        (_plain_zarr, "is not an abstractor dataset (its root attributes lack format"),
+        (_garbage_metadata, "is not an abstractor dataset"),
+        (_wrong_shape, "is a corrupt dataset: episode 000001 has signals of shape (7, 3)"),
+        (_other_spec, "was collected for another spec"),
+    ],
+)
+def test_foreign_or_corrupt_directories_are_refused_untouched(tmp_path: Path, damage, message: str) -> None:  # type: ignore[no-untyped-def]
+    spec = toy()
+    path = dataset_path(spec, tmp_path / "runs")
+    if damage is _wrong_shape:
+        _interrupted(spec, tmp_path / "runs")
+    damage(path)
+    before = tree(path)
+    code, output = invoke("collect", str(TOY), "-p", "smoke", "--runs-dir", str(tmp_path / "runs"))
+    assert code == 2, output
+    assert output.startswith("error: ") and message in output and output.count("\n") == 1
+    assert tree(path) == before
+    with pytest.raises(UsageError):
+        open_dataset(path, collection_key(spec))
