@@ -71,6 +71,29 @@ class FlakyRegime(CartRegime):
     mode: Literal["none", "unstable", "nan", "always", "terminate"] = "none"
 
 
+class FlakySim(CartSim):
+    """Unstable at step 55 or NaN in cart.v from step 52 when `fails`; or terminated at step 60."""
+
+    def __init__(self, mode: str, fails: bool, *args: float) -> None:
+        super().__init__(*args)  # type: ignore[arg-type]
+        self.mode, self.fails, self.steps = mode, fails, 0
+
+    def step(self, command: np.ndarray) -> StepInfo:
+        self.steps += 1
+        info = super().step(command)
+        if self.fails and self.mode != "nan" and self.steps == 55:
+            return StepInfo(unstable=True, reason="test blow-up")
+        if self.mode == "terminate" and self.steps == 60:
+            return StepInfo(terminated=True, reason="end stop")
+        return info
+
+    def read(self) -> np.ndarray:
+        values = super().read()
+        if self.fails and self.mode == "nan" and self.steps >= 52:
+            values[1] = np.nan
+        return values
+
+
 class FlakyCart(CartBackend):
     """Unstable or NaN for a third of the seeds, always unstable, or terminating after 10 samples."""
 
@@ -78,28 +101,8 @@ class FlakyCart(CartBackend):
 
     def make(self, regime: BaseModel, seed: int, sample_dt: float) -> Simulation:
         assert isinstance(regime, FlakyRegime) and isinstance(self.params, CartParams)
-        sim = CartSim(self.params.mass, regime.damping, regime.noise, seed, sample_dt)
         fails = regime.mode == "always" or (regime.mode in ("unstable", "nan") and seed % 3 == 0)
-        steps = [0]
-        inner_step, inner_read = sim.step, sim.read
-
-        def step(command: np.ndarray) -> StepInfo:
-            steps[0] += 1
-            info = inner_step(command)
-            if fails and regime.mode != "nan" and steps[0] == 55:
-                return StepInfo(unstable=True, reason="test blow-up")
-            if regime.mode == "terminate" and steps[0] == 60:
-                return StepInfo(terminated=True, reason="end stop")
-            return info
-
-        def read() -> np.ndarray:
-            values = inner_read()
-            if fails and regime.mode == "nan" and steps[0] >= 52:
-                values[1] = np.nan
-            return values
-
-        sim.step, sim.read = step, read  # type: ignore[method-assign]
-        return sim
+        return FlakySim(regime.mode, fails, self.params.mass, regime.damping, regime.noise, seed, sample_dt)
 
 
 @pytest.fixture
