@@ -8,9 +8,9 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -74,8 +74,8 @@ class FlakyRegime(CartRegime):
 class FlakySim(CartSim):
     """Unstable at step 55 or NaN in cart.v from step 52 when `fails`; or terminated at step 60."""
 
-    def __init__(self, mode: str, fails: bool, *args: float) -> None:
-        super().__init__(*args)  # type: ignore[arg-type]
+    def __init__(self, mode: str, fails: bool, mass: float, regime: CartRegime, seed: int, dt: float) -> None:
+        super().__init__(mass, regime.damping, regime.noise, seed, dt)
         self.mode, self.fails, self.steps = mode, fails, 0
 
     def step(self, command: np.ndarray) -> StepInfo:
@@ -102,7 +102,7 @@ class FlakyCart(CartBackend):
     def make(self, regime: BaseModel, seed: int, sample_dt: float) -> Simulation:
         assert isinstance(regime, FlakyRegime) and isinstance(self.params, CartParams)
         fails = regime.mode == "always" or (regime.mode in ("unstable", "nan") and seed % 3 == 0)
-        return FlakySim(regime.mode, fails, self.params.mass, regime.damping, regime.noise, seed, sample_dt)
+        return FlakySim(regime.mode, fails, self.params.mass, regime, seed, sample_dt)
 
 
 @pytest.fixture
@@ -170,7 +170,7 @@ def test_dataset_is_self_describing(tmp_path: Path) -> None:
     assert report.episodes == {"icy": 1, "rough": 2, "smooth": 4} and not report.up_to_date
     assert report.transitions == {"icy": 49, "rough": 98, "smooth": 196}  # 2 s - 1 s warm-up at 0.02 s
     root = zarr.open_group(report.path, mode="r")
-    attrs = root.attrs.asdict()
+    attrs: dict[str, Any] = dict(root.attrs.asdict())
     assert (attrs["format"], attrs["format_version"], attrs["complete"]) == (FORMAT, 1, True)
     assert attrs["collection_key"] == report.key and attrs["spec_sha256"] == spec_hash(spec)
     assert attrs["spec"]["name"] == "toy" and attrs["backend"] == {
@@ -197,8 +197,9 @@ def test_dataset_is_self_describing(tmp_path: Path) -> None:
         assert record.seed == episode_seed(0, record.id, 0) and record.family == "steps"
         # The toy backend reads its commands back: sample t+1 shows the command applied at t.
         np.testing.assert_array_equal(signals[1:, 4:], commands[:-1])
-    group = root["episodes/000003"]
-    assert group["signals"].chunks == (50, 6) and group.attrs["regime"] == "smooth"  # type: ignore[index]
+    stored = root["episodes/000003/signals"]
+    assert isinstance(stored, zarr.Array) and stored.chunks == (50, 6)
+    assert root["episodes/000003"].attrs["regime"] == "smooth"
     window = data.arrays(3)[0][10:20]
     np.testing.assert_array_equal(window, data.episode(3, 10, 20)[0])
 
@@ -397,7 +398,9 @@ def _other_spec(path: Path) -> None:
         (_other_spec, "was collected for another spec"),
     ],
 )
-def test_foreign_or_corrupt_directories_are_refused_untouched(tmp_path: Path, damage, message: str) -> None:  # type: ignore[no-untyped-def]
+def test_foreign_or_corrupt_directories_are_refused_untouched(
+    tmp_path: Path, damage: Callable[[Path], None], message: str
+) -> None:
     spec = toy()
     path = dataset_path(spec, tmp_path / "runs")
     if damage is _wrong_shape:

@@ -3,7 +3,7 @@
 Layout of ``runs/<spec>/data-<key>/``::
 
     dataset.zarr/
-      zarr.json                 root attributes (see `abstractor.data.collect.root_attrs`);
+      zarr.json                 root attributes (see `abstractor.data.metadata.root_attrs`);
                                 "complete" is false until every episode and the index are written
       episodes/<id:06d>/        one group per episode; attributes: its `EpisodeRecord` plus
                                 "terminated_reason" and "discarded" (reasons of the discarded attempts)

@@ -51,8 +51,8 @@ class PlannedEpisode:
 def val_ranks(n: int, val_ratio: float) -> frozenset[int]:
     """Ranks of the validation episodes among the `n` episodes of one regime.
 
-    ``max(1, round(n * val_ratio))`` episodes (none when ``n == 1``) at evenly spaced ranks, so
-    every regime gets its share of validation episodes however small it is.
+    ``round(n * val_ratio)`` episodes, at least 1 and at most ``n - 1`` (none when ``n == 1``), at
+    evenly spaced ranks, so every regime gets its share of validation episodes however small it is.
     """
     if n < 2:
         return frozenset()

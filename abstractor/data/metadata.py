@@ -4,7 +4,9 @@ The root attributes make a dataset self-describing: format and version, the coll
 the full spec that created it, the backend (plugin, params, version), the excitation, the whole
 signal catalog (names, units, kinds, circular flags, bounds, descriptions), the command names,
 every regime with its context values and held-out flag, sample_dt, warm-up, seed and val_ratio.
-They hold nothing that varies between runs (no timestamps, no host names, no worker count).
+They hold nothing that varies between runs of the same spec (no timestamps, no host names): the
+`--workers` option changes nothing on disk (``-o collection.workers=N`` does, as part of the spec).
+A dataset keeps the attributes it was created with when a run under an equal key resumes it.
 """
 
 from __future__ import annotations
@@ -36,6 +38,11 @@ from abstractor.spec.models import AbstractionSpec, Collection
 
 
 def require_collection(spec: AbstractionSpec) -> Collection:
+    """The spec's collection section.
+
+    Raises:
+        UsageError: the spec has none.
+    """
     if spec.collection is None:
         raise UsageError(f"spec '{spec.name}' has no collection section; add one to collect data")
     return spec.collection
