@@ -43,6 +43,8 @@ action:
   - {name: braking, signal: driver.braking}
 context:
   terrain: {values: [rigid, deformable]}
+derived:
+  pose: {plugin: planar_pose, inputs: {vx: vx, vy: vy, yaw_rate: wz}}
 collection:
   excitation:
     plugin: vehicle_maneuvers
@@ -53,11 +55,18 @@ collection:
   val_ratio: 0.2
   seed: 0
   workers: 2
+model:
+  # CPU-sized: 4 layers / 4 heads / 128 wide, 32-step context (the paper's 8/8/256/128 is the `paper` profile).
+  plugin: causal_transformer
+  params: {n_layer: 4, n_head: 4, n_embd: 128, context: 32, position: rope}
 training:
   loss: huber
   channel_weights: equal_domain_combined_std
   domain_mix: {flat: 0.75, soft: 0.25}
   batch_size: 64
+  epochs: 10
+  batches_per_epoch: 300
+  warmup_steps: 300
 selection:
   horizons_s: [10.0]
   balance: {flat: 0.5, soft: 0.5}
@@ -78,9 +87,13 @@ profiles:
       excitation: {params: {duration_min_s: 4.0, duration_max_s: 4.0}}
       episodes: {flat: 4, soft: 2, bumpy: 2}
       warmup_s: 0.5
+    model: {params: {n_layer: 1, n_head: 2, n_embd: 16, context: 8}}
+    training: {epochs: 2, batches_per_epoch: 5, warmup_steps: 2, batch_size: 8}
     selection: {horizons_s: [2.0], episodes_per_regime: 1}
     transfer: {references_per_regime: 2}
   paper:
     # The paper's dataset sizes (82k flat / 2k soil episodes) and training budget; needs a cluster-sized collection.
     collection: {episodes: {flat: 82000, soft: 2000, bumpy: 20}, workers: 16}
-    training: {epochs: 80, batches_per_epoch: 2000}
+    model:
+      params: {n_layer: 8, n_head: 8, n_embd: 256, context: 128, head_hidden: 256, position: learned}
+    training: {epochs: 80, batches_per_epoch: 2000, warmup_steps: 1000}

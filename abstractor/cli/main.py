@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from abstractor import __version__
-from abstractor.cli import collect, plugins, spec
+from abstractor.cli import collect, plugins, spec, train
 from abstractor.cli.common import state
 from abstractor.cli.render import render
 
@@ -21,6 +21,8 @@ app.add_typer(spec.app, name="spec")
 app.add_typer(plugins.app, name="plugins")
 app.command()(render)
 app.command("collect")(collect.collect_command)
+app.command("train")(train.train_command)
+app.command("evaluate")(train.evaluate_command)
 
 
 def _version(value: bool) -> None:

@@ -335,6 +335,12 @@ class _CrossChecker:
                     ("training", "explicit_weights", name),
                     f"unknown state channel '{name}'{did_you_mean(name, state_names)}",
                 )
+        trajectory = self.spec.selection.trajectory
+        if trajectory is not None and trajectory not in self.spec.derived:
+            self.error(
+                ("selection", "trajectory"),
+                f"no derived output '{trajectory}'{did_you_mean(trajectory, self.spec.derived)}",
+            )
         if self.spec.search is not None:
             for group, members in self.spec.search.groups.items():
                 for i, member in enumerate(members):

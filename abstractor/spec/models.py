@@ -196,6 +196,10 @@ class Selection(StrictModel):
     min_distance_m: Annotated[float, Field(ge=0)] = Field(
         default=0.5, description="Guard: episodes whose ground-truth path is shorter are not scored."
     )
+    trajectory: str | None = Field(
+        default=None,
+        description="Derived output whose x/y(/z) outputs are compared; default: the first with x and y.",
+    )
 
 
 class Transfer(StrictModel):

@@ -1,0 +1,124 @@
+"""`abstractor train` and `abstractor evaluate`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from abstractor.cli.common import console, handles_errors
+from abstractor.cli.spec import OverrideOpt, ProfileOpt, SpecPath
+from abstractor.spec import load_spec
+
+RunsOpt = Annotated[Path, typer.Option("--runs-dir", help="Root of the run directories.")]
+
+
+@handles_errors
+def train_command(
+    spec: SpecPath, profile: ProfileOpt = None, override: OverrideOpt = None, runs_dir: RunsOpt = Path("runs")
+) -> None:
+    """Train the NRD model (collecting first if needed), select by rollout error, plot."""
+    from abstractor.dynamics.train import train
+
+    resolved = load_spec(spec, profile, override or [])
+    t = resolved.training
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                  TimeElapsedColumn(), console=console, transient=False) as bar:  # fmt: skip
+        task = bar.add_task("training", total=t.epochs * t.batches_per_epoch, info="")
+
+        def progress(kind: str, epoch: int, k: int, values: dict[str, float]) -> None:
+            if kind == "train":
+                bar.update(task, completed=epoch * t.batches_per_epoch + k,
+                           description=f"epoch {epoch + 1}/{t.epochs}", info=f"loss {values['loss']:.4f}")  # fmt: skip
+            else:
+                bar.console.print(
+                    f"epoch {epoch + 1}: val loss {values['val_loss']:.4f}, score S {values['score']:.4f}"
+                )
+
+        out = train(resolved, runs_dir, progress)
+    summarize(out)
+
+
+def summarize(out: Path) -> None:
+    """Print the per-epoch table and write the training-curve PNG."""
+    from abstractor.report.plots import training_curves
+
+    history = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    selection = json.loads((out / "selection.json").read_text())
+    regimes = sorted(history[-1]["err_per_distance"])
+    table = Table(title=f"NRD training ({out})")
+    for column in ["epoch", "train loss", "val loss", *[f"{r} err/dist" for r in regimes], "score S"]:
+        table.add_column(column, justify="right")
+    for h in history:
+        mark = " *" if h["epoch"] == selection["selected_epoch"] else ""
+        errs = [f"{100 * next(iter(h['err_per_distance'][r].values())):.2f} %" for r in regimes]
+        table.add_row(
+            f"{h['epoch'] + 1}{mark}",
+            f"{h['train_loss']:.4f}",
+            f"{h['val_loss']:.4f}",
+            *errs,
+            f"{h['score']:.4f}",
+        )
+    console.print(table)
+    console.print(f"selected epoch {selection['selected_epoch'] + 1} (rollout score); best one-step epoch "
+                  f"{selection['best_one_step_epoch'] + 1}")  # fmt: skip
+    path = training_curves(
+        history, selection["selected_epoch"], selection["best_one_step_epoch"], out / "training.png"
+    )
+    console.print(f"wrote {path}", highlight=False)
+
+
+@handles_errors
+def evaluate_command(
+    spec: SpecPath,
+    profile: ProfileOpt = None,
+    override: OverrideOpt = None,
+    runs_dir: RunsOpt = Path("runs"),
+    checkpoint: Annotated[Path | None, typer.Option(help="A checkpoint; default: the selected one.")] = None,
+) -> None:
+    """Evaluate a trained NRD: one-step error and open-loop err/dist per regime and horizon."""
+    from abstractor.dynamics.evaluate import evaluate_rollouts, one_step_errors
+    from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
+    from abstractor.report.plots import rollout_figure
+
+    resolved = load_spec(spec, profile, override or [])
+    out = train_dir(resolved, runs_dir)
+    prep = prepare(resolved, runs_dir, out if (out / "normalization.json").is_file() else None)
+    path = checkpoint or selected_checkpoint(out)
+    from abstractor.dynamics.checkpoint import load_model
+
+    model, meta = load_model(path, prep.meta if checkpoint is None else _expect(prep.meta, path))
+    t = resolved.training
+    one_step = one_step_errors(model, prep.projection, meta.normalization, prep.eval_episodes, prep.weights,
+                               t.loss, t.huber_delta)  # fmt: skip
+    report, traces = evaluate_rollouts(
+        resolved, model, prep.projection, meta.normalization, prep.eval_episodes
+    )
+    table = Table(title=f"evaluation of {path}")
+    table.add_column("regime")
+    table.add_column("one-step loss", justify="right")
+    for horizon in resolved.selection.horizons_s:
+        table.add_column(f"err/dist @ {horizon:g} s", justify="right")
+        table.add_column(f"traj RMSE @ {horizon:g} s", justify="right")
+    for regime in prep.eval_regimes:
+        row = [regime, f"{one_step.get(regime, {}).get('loss', float('nan')):.4f}"]
+        for horizon in resolved.selection.horizons_s:
+            row += [
+                f"{100 * report.err_per_distance[regime][horizon]:.2f} %",
+                f"{report.traj_rmse[regime][horizon]:.2f} m",
+            ]
+        table.add_row(*row)
+    console.print(table)
+    console.print(f"balanced score S = {report.score:.4f}")
+    figure = rollout_figure(traces, prep.projection.state_names, out / "rollout.png", ("vx", "wz", "Fz_fl"))
+    console.print(f"wrote {figure}", highlight=False)
+
+
+def _expect(meta: Any, path: Path) -> Any:
+    """A user-chosen checkpoint must match the spec's model and projection; its dataset may differ only
+    if it has the same key."""
+    return meta

@@ -1,0 +1,1 @@
+"""Robot-agnostic tools for learned reduced-dynamics models."""

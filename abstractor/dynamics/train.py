@@ -1,0 +1,299 @@
+"""The NRD training stage: one-step teacher-forced training, per-epoch validation and rollout-based
+checkpoint selection, resumable after a kill.
+
+Layout of ``<runs>/<name>/nrd-<key>/``: ``epoch-NNNN.safetensors`` (weights + metadata),
+``state.pt`` (optimizer, sampler and RNG state of the last epoch), ``metrics.jsonl`` (one line per
+epoch), ``selection.json`` (selected epochs), ``tb/`` (TensorBoard), PNG plots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from abstractor.contracts.model import DynamicsModel
+from abstractor.data import collect
+from abstractor.data.reader import Dataset, open_dataset
+from abstractor.dynamics.checkpoint import (
+    CheckpointMeta,
+    build_model,
+    load_model,
+    load_state,
+    save_state,
+    save_weights,
+)
+from abstractor.dynamics.evaluate import (
+    EvalEpisodes,
+    evaluate_rollouts,
+    load_episodes,
+    one_step_errors,
+    residual_loss,
+    round_robin,
+)
+from abstractor.dynamics.projection import Normalization, Projection, channel_weights, compute_normalization
+from abstractor.dynamics.sampler import EpisodeCache, WindowSampler
+from abstractor.errors import UsageError
+from abstractor.runs import COLLECTION_EXCLUDED, COLLECTION_SECTIONS, run_dir, stage_key
+from abstractor.spec import AbstractionSpec
+
+TRAIN_SECTIONS = (*COLLECTION_SECTIONS, "state", "action", "context", "regimes.*.context", "derived",
+                  "model", "training", "selection")  # fmt: skip
+
+
+def train_key(spec: AbstractionSpec) -> str:
+    return stage_key(spec, TRAIN_SECTIONS, exclude=COLLECTION_EXCLUDED)
+
+
+def train_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
+    return run_dir(spec, runs_dir) / f"nrd-{train_key(spec)}"
+
+
+@dataclass
+class Prepared:
+    """Everything training and evaluation share, built once."""
+
+    spec: AbstractionSpec
+    dataset: Dataset
+    projection: Projection
+    normalization: Normalization
+    regimes: tuple[str, ...]
+    eval_regimes: tuple[str, ...]
+    cache: EpisodeCache
+    train_ids: dict[str, list[int]]
+    eval_episodes: dict[str, EvalEpisodes]
+    weights: torch.Tensor
+    meta: CheckpointMeta
+
+
+def prepare(spec: AbstractionSpec, runs_dir: str | Path, out: Path | None = None) -> Prepared:
+    """Collect if needed, then resolve the projection, splits, statistics and held-out episodes."""
+    if spec.model is None:
+        raise UsageError(f"spec '{spec.name}' has no model section to train")
+    report = collect(spec, runs_dir)
+    dataset = open_dataset(report.path)
+    projection = Projection.from_spec(spec, dataset)
+    available = set(dataset.regimes)
+    regimes = tuple(spec.training.domain_mix) or tuple(r for r in spec.training_regimes if r in available)
+    for regime in regimes:
+        if not dataset.select(split="train", regime=regime):
+            raise UsageError(f"the dataset has no training episode of regime '{regime}'")
+    train_ids = {r: [e.id for e in dataset.select(split="train", regime=r)] for r in regimes}
+    norm_path = out / "normalization.json" if out else None
+    if norm_path is not None and norm_path.is_file():
+        normalization = Normalization.from_json(norm_path.read_text())
+    else:
+        normalization = compute_normalization(
+            projection, dataset, [i for ids in train_ids.values() for i in ids]
+        )
+        if norm_path is not None:
+            norm_path.write_text(normalization.to_json())
+    cache = EpisodeCache(dataset, projection)
+    eval_regimes = tuple(r for r in spec.training_regimes if r in available and dataset.select("val", r))
+    eval_episodes = {
+        r: load_episodes(cache, round_robin(dataset, r, spec.selection.episodes_per_regime))
+        for r in eval_regimes
+    }
+    t = spec.training
+    weights = torch.from_numpy(
+        channel_weights(
+            t.channel_weights, normalization, projection.state_names, dict(t.explicit_weights), regimes
+        )
+    )
+    assert spec.model is not None
+    meta = CheckpointMeta(spec.model.plugin, dict(spec.model.params), projection, normalization,
+                          dataset.collection_key, spec.model_dump_json(), epoch=-1)  # fmt: skip
+    return Prepared(spec, dataset, projection, normalization, regimes, eval_regimes, cache, train_ids,
+                    eval_episodes, weights, meta)  # fmt: skip
+
+
+def lr_at(step: int, spec: AbstractionSpec) -> float:
+    """Linear warm-up to `lr`, then cosine decay to `lr_min` at the last step."""
+    t = spec.training
+    total = t.epochs * t.batches_per_epoch
+    if step < t.warmup_steps:
+        return t.lr * (step + 1) / t.warmup_steps
+    progress = min(1.0, (step - t.warmup_steps) / max(1, total - t.warmup_steps))
+    return t.lr_min + 0.5 * (t.lr - t.lr_min) * (1 + math.cos(math.pi * progress))
+
+
+def optimizer_for(model: DynamicsModel, spec: AbstractionSpec) -> torch.optim.AdamW:
+    """AdamW with weight decay on ≥2-D tensors only."""
+    decay = [p for p in model.parameters() if p.dim() >= 2]
+    other = [p for p in model.parameters() if p.dim() < 2]
+    t = spec.training
+    groups = [{"params": decay, "weight_decay": t.weight_decay}, {"params": other, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=t.lr, betas=tuple(t.betas))  # type: ignore[arg-type]
+
+
+@dataclass
+class EpochResult:
+    epoch: int
+    train_loss: float
+    val_loss: float
+    score: float
+    metrics: dict[str, Any]
+
+
+def train(
+    spec: AbstractionSpec,
+    runs_dir: str | Path = "runs",
+    progress: Callable[[str, int, int, dict[str, float]], None] | None = None,
+) -> Path:
+    """Train (or resume training) the NRD model of `spec`; returns the training directory."""
+    out = train_dir(spec, runs_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    prep = prepare(spec, runs_dir, out)
+    t = spec.training
+    torch.manual_seed(t.seed)
+    assert spec.model is not None
+    model = build_model(spec.model.plugin, dict(spec.model.params), prep.projection)
+    optimizer = optimizer_for(model, spec)
+    sampler = WindowSampler(prep.cache, prep.normalization, prep.train_ids,
+                            t.domain_mix or {r: 1 / len(prep.regimes) for r in prep.regimes},
+                            t.batch_size, model.context_length, t.seed)  # fmt: skip
+    start_epoch, history = 0, []
+    state_path = out / "state.pt"
+    if state_path.is_file():
+        state = load_state(state_path)
+        start_epoch = int(state["epoch"]) + 1
+        weights_path = out / f"epoch-{int(state['epoch']):04d}.safetensors"
+        loaded, _ = load_model(weights_path, prep.meta)
+        model.load_state_dict(loaded.state_dict())
+        optimizer.load_state_dict(state["optimizer"])
+        sampler.set_state(json.loads(state["sampler"]))
+        torch.set_rng_state(state["torch_rng"])
+        history = [
+            json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()[:start_epoch]
+        ]
+    (out / "metrics.jsonl").write_text("".join(json.dumps(h) + "\n" for h in history))
+    forward: Callable[[torch.Tensor], torch.Tensor] = torch.compile(model) if t.compile else model
+    writer = _tensorboard(out)
+    step = start_epoch * t.batches_per_epoch
+    for epoch in range(start_epoch, t.epochs):
+        model.train()
+        started, running = time.perf_counter(), 0.0
+        for k in range(t.batches_per_epoch):
+            for group in optimizer.param_groups:
+                group["lr"] = lr_at(step, spec)
+            batch = sampler.sample()
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=t.precision == "bf16"):
+                pred = forward(batch.tokens)
+            loss = residual_loss(pred.float(), batch.targets, prep.weights, t.loss, t.huber_delta)
+            if not torch.isfinite(loss):
+                raise UsageError(
+                    f"training diverged at epoch {epoch}, step {k} (loss {loss.item()}); lower training.lr"
+                )
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip)
+            optimizer.step()
+            running += loss.item()
+            step += 1
+            if progress:
+                progress("train", epoch, k + 1, {"loss": running / (k + 1)})
+        train_time = time.perf_counter() - started
+        record = _validate(prep, model, epoch, running / t.batches_per_epoch, train_time)
+        history.append(record)
+        _checkpoint(out, model, optimizer, sampler, prep.meta, epoch, record)
+        if writer is not None:
+            for name, value in _flat(record).items():
+                writer.add_scalar(name, value, epoch)
+            writer.flush()
+        if progress:
+            progress(
+                "epoch",
+                epoch,
+                t.batches_per_epoch,
+                {"score": record["score"], "val_loss": record["val_loss"]},
+            )
+    _select(out, history)
+    return out
+
+
+def _validate(
+    prep: Prepared, model: DynamicsModel, epoch: int, train_loss: float, train_time: float
+) -> dict[str, Any]:
+    t = prep.spec.training
+    one_step = one_step_errors(model, prep.projection, prep.normalization, prep.eval_episodes, prep.weights,
+                               t.loss, t.huber_delta)  # fmt: skip
+    started = time.perf_counter()
+    rollout, _ = evaluate_rollouts(prep.spec, model, prep.projection, prep.normalization, prep.eval_episodes)
+    losses = [v["loss"] for r, v in one_step.items() if r in prep.regimes] or [math.nan]
+    return {
+        "epoch": epoch,
+        "train_loss": train_loss,
+        "val_loss": sum(losses) / len(losses),
+        "score": rollout.score,
+        "one_step": one_step,
+        "err_per_distance": {
+            r: {str(h): v for h, v in d.items()} for r, d in rollout.err_per_distance.items()
+        },
+        "traj_rmse": {r: {str(h): v for h, v in d.items()} for r, d in rollout.traj_rmse.items()},
+        "barely_moving": rollout.barely_moving,
+        "train_time_s": train_time,
+        "rollout_time_s": time.perf_counter() - started,
+    }
+
+
+def _checkpoint(out: Path, model: DynamicsModel, optimizer: torch.optim.Optimizer, sampler: WindowSampler,
+                meta: CheckpointMeta, epoch: int, record: dict[str, Any]) -> None:  # fmt: skip
+    from dataclasses import replace
+
+    save_weights(out / f"epoch-{epoch:04d}.safetensors", model, replace(meta, epoch=epoch))
+    with (out / "metrics.jsonl").open("a") as handle:
+        handle.write(json.dumps(record) + "\n")
+    # The state is written last: a kill before this line replays the epoch on resume.
+    save_state(out / "state.pt", {
+        "epoch": epoch,
+        "optimizer": optimizer.state_dict(),
+        "sampler": json.dumps(sampler.state()),
+        "torch_rng": torch.get_rng_state(),
+    })  # fmt: skip
+
+
+def _select(out: Path, history: list[dict[str, Any]]) -> None:
+    def finite(v: float) -> float:
+        return v if math.isfinite(v) else math.inf
+
+    best_rollout = min(history, key=lambda h: finite(h["score"]))
+    best_one_step = min(history, key=lambda h: finite(h["val_loss"]))
+    (out / "selection.json").write_text(json.dumps({
+        "selected_epoch": best_rollout["epoch"],
+        "selected_score": best_rollout["score"],
+        "best_one_step_epoch": best_one_step["epoch"],
+        "best_one_step_val_loss": best_one_step["val_loss"],
+        "best_one_step_score": best_one_step["score"],
+    }, indent=2))  # fmt: skip
+
+
+def selected_checkpoint(out: Path) -> Path:
+    """The checkpoint kept by rollout-based selection."""
+    path = out / "selection.json"
+    if not path.is_file():
+        raise UsageError(f"{out} holds no finished training run; run `abstractor train` first")
+    return out / f"epoch-{json.loads(path.read_text())['selected_epoch']:04d}.safetensors"
+
+
+def _flat(record: dict[str, Any], prefix: str = "") -> dict[str, float]:
+    out: dict[str, float] = {}
+    for key, value in record.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}/"))
+        elif isinstance(value, int | float) and key != "epoch" and math.isfinite(value):
+            out[f"{prefix}{key}"] = float(value)
+    return out
+
+
+def _tensorboard(out: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(out / "tb"))
