@@ -44,7 +44,11 @@ action:
 context:
   terrain: {values: [rigid, deformable]}
 derived:
-  pose: {plugin: planar_pose, inputs: {vx: vx, vy: vy, yaw_rate: wz}}
+  pose:
+    plugin: planar_pose
+    inputs: {vx: vx, vy: vy, yaw_rate: wz}
+    # In closed-loop transfer the pose is read from the simulator, not integrated.
+    truth: {x: chassis.pos.x, y: chassis.pos.y, yaw: chassis.yaw}
 collection:
   excitation:
     plugin: vehicle_maneuvers
@@ -71,6 +75,15 @@ selection:
   horizons_s: [10.0]
   balance: {flat: 0.5, soft: 0.5}
   episodes_per_regime: 12
+task:
+  plugin: trajectory_tracking
+  params: {reference_s: 11.0, action_repeat: 5, max_steps: 180, history: 10, preview: 10}
+learner:
+  plugin: rsl_rl.ppo
+  num_envs: 256
+  nrd_context: 16
+  references_per_regime: 20
+  params: {iterations: 100, num_steps_per_env: 64}
 transfer:
   references_per_regime: 20
 search:
@@ -90,6 +103,11 @@ profiles:
     model: {params: {n_layer: 1, n_head: 2, n_embd: 16, context: 8}}
     training: {epochs: 2, batches_per_epoch: 5, warmup_steps: 2, batch_size: 8}
     selection: {horizons_s: [2.0], episodes_per_regime: 1}
+    task: {params: {reference_s: 2.0, max_steps: 30}}
+    learner:
+      num_envs: 8
+      references_per_regime: 2
+      params: {iterations: 2, num_steps_per_env: 8, actor_hidden: [32], critic_hidden: [32], num_mini_batches: 2}
     transfer: {references_per_regime: 2}
   paper:
     # The paper's dataset sizes (82k flat / 2k soil episodes) and training budget; needs a cluster-sized collection.
@@ -97,3 +115,4 @@ profiles:
     model:
       params: {n_layer: 8, n_head: 8, n_embd: 256, context: 128, head_hidden: 256, position: learned}
     training: {epochs: 80, batches_per_epoch: 2000, warmup_steps: 1000}
+    learner: {num_envs: 2048, params: {iterations: 1000}}

@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from abstractor import __version__
-from abstractor.cli import collect, plugins, spec, train
+from abstractor.cli import collect, plugins, policy, spec, train
 from abstractor.cli.common import state
 from abstractor.cli.render import render
 
@@ -23,6 +23,9 @@ app.command()(render)
 app.command("collect")(collect.collect_command)
 app.command("train")(train.train_command)
 app.command("evaluate")(train.evaluate_command)
+app.command("learn")(policy.learn_command)
+app.command("transfer")(policy.transfer_command)
+app.command("run")(policy.run_command)
 
 
 def _version(value: bool) -> None:

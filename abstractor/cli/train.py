@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -12,7 +12,7 @@ from rich.table import Table
 
 from abstractor.cli.common import console, handles_errors
 from abstractor.cli.spec import OverrideOpt, ProfileOpt, SpecPath
-from abstractor.spec import load_spec
+from abstractor.spec import AbstractionSpec, load_spec
 
 RunsOpt = Annotated[Path, typer.Option("--runs-dir", help="Root of the run directories.")]
 
@@ -41,6 +41,7 @@ def train_command(
 
         out = train(resolved, runs_dir, progress)
     summarize(out)
+    report(resolved, runs_dir, None)
 
 
 def summarize(out: Path) -> None:
@@ -81,17 +82,21 @@ def evaluate_command(
     checkpoint: Annotated[Path | None, typer.Option(help="A checkpoint; default: the selected one.")] = None,
 ) -> None:
     """Evaluate a trained NRD: one-step error and open-loop err/dist per regime and horizon."""
+    report(load_spec(spec, profile, override or []), runs_dir, checkpoint)
+
+
+def report(resolved: AbstractionSpec, runs_dir: Path, checkpoint: Path | None) -> None:
+    """Print the level-1 and level-2 table of a checkpoint and write the rollout PNG."""
     from abstractor.dynamics.evaluate import evaluate_rollouts, one_step_errors
     from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
     from abstractor.report.plots import rollout_figure
 
-    resolved = load_spec(spec, profile, override or [])
     out = train_dir(resolved, runs_dir)
     prep = prepare(resolved, runs_dir, out if (out / "normalization.json").is_file() else None)
     path = checkpoint or selected_checkpoint(out)
     from abstractor.dynamics.checkpoint import load_model
 
-    model, meta = load_model(path, prep.meta if checkpoint is None else _expect(prep.meta, path))
+    model, meta = load_model(path, prep.meta)
     t = resolved.training
     one_step = one_step_errors(model, prep.projection, meta.normalization, prep.eval_episodes, prep.weights,
                                t.loss, t.huber_delta)  # fmt: skip
@@ -116,9 +121,3 @@ def evaluate_command(
     console.print(f"balanced score S = {report.score:.4f}")
     figure = rollout_figure(traces, prep.projection.state_names, out / "rollout.png", ("vx", "wz", "Fz_fl"))
     console.print(f"wrote {figure}", highlight=False)
-
-
-def _expect(meta: Any, path: Path) -> Any:
-    """A user-chosen checkpoint must match the spec's model and projection; its dataset may differ only
-    if it has the same key."""
-    return meta

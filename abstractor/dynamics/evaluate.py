@@ -189,7 +189,7 @@ def evaluate_rollouts(
             report.err_per_distance[regime][horizon] = float(result.err_per_distance)
             report.traj_rmse[regime][horizon] = float(result.traj_rmse)
             report.mean_distance[regime][horizon] = float(result.mean_distance)
-        report.barely_moving[regime] = float(barely_moves(pred_xy, true_xy).float().mean())
+        report.barely_moving[regime] = float(barely_moves(pred_xy, true_xy, valid=valid).float().mean())
         traces[regime] = {
             "pred_xy": pred_xy,
             "true_xy": true_xy,
@@ -231,7 +231,7 @@ def one_step_errors(
         for k in range(len(ep.ids)):
             length = int(ep.length[k])
             z, a = ep.z[k, :length].numpy(), ep.a[k, :length].numpy()
-            for start in range(0, length - window - 1, window):
+            for start in range(0, length - window, window):
                 tokens.append(
                     make_tokens(
                         z[start : start + window],

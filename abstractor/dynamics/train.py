@@ -96,6 +96,13 @@ def prepare(spec: AbstractionSpec, runs_dir: str | Path, out: Path | None = None
             norm_path.write_text(normalization.to_json())
     cache = EpisodeCache(dataset, projection)
     eval_regimes = tuple(r for r in spec.training_regimes if r in available and dataset.select("val", r))
+    unscored = [r for r, w in spec.selection.balance.items() if w > 0 and r not in eval_regimes]
+    if unscored or not eval_regimes:
+        names = ", ".join(f"'{r}'" for r in unscored) or "any training regime"
+        raise UsageError(
+            f"the dataset has no validation episode of regime {names} to select checkpoints on; "
+            "collect more episodes (collection.episodes) or raise collection.val_ratio"
+        )
     eval_episodes = {
         r: load_episodes(cache, round_robin(dataset, r, spec.selection.episodes_per_regime))
         for r in eval_regimes

@@ -156,7 +156,7 @@ class _CrossChecker:
         self.check_plugins()
         channels = self.check_channels(catalog)
         self.check_context()
-        self.check_derived(channels)
+        self.check_derived(channels, catalog)
         self.check_regime_maps()
         if self.issues:
             return self.spec
@@ -279,7 +279,7 @@ class _CrossChecker:
                         ("regimes", name, "context"), f"regime '{name}' sets no value for context '{var}'"
                     )
 
-    def check_derived(self, channels: set[str]) -> None:
+    def check_derived(self, channels: set[str], catalog: SignalCatalog | None) -> None:
         for name, section in self.spec.derived.items():
             path: FieldPath = ("derived", name)
             found = self.plugin("derived", section, path)

@@ -66,9 +66,17 @@ class ShieldSection(PluginSection):
 
 
 class LearnerSection(PluginSection):
-    """The policy-learning algorithm."""
+    """The policy-learning algorithm and the NRD environment it learns in."""
 
     kind: ClassVar[str] = "learner"
+
+    num_envs: PositiveInt = Field(default=256, description="Parallel environments inside the frozen NRD.")
+    nrd_context: PositiveInt | None = Field(
+        default=None, description="Tokens fed to the NRD per step (the paper's k=16); default: its context."
+    )
+    references_per_regime: PositiveInt = Field(
+        default=20, description="Training references cut from held-out recordings of each training regime."
+    )
 
 
 class DerivedSection(PluginSection):
@@ -79,6 +87,10 @@ class DerivedSection(PluginSection):
     inputs: dict[str, str] = Field(
         default_factory=dict,
         description="Maps each input the derived plugin needs to the name of a state or action channel.",
+    )
+    truth: dict[str, str] = Field(
+        default_factory=dict,
+        description="Backend signal of each output, read from the simulator in transfer instead of integrated.",
     )
 
 

@@ -1,0 +1,1 @@
+"""One batched task environment, two dynamics providers (the frozen NRD and the simulator)."""

@@ -1,0 +1,131 @@
+"""`BackendProvider`: the high-fidelity simulators, their full state projected through P."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+
+from abstractor.contracts.backend import Backend, Simulation
+from abstractor.contracts.derived import Derived
+from abstractor.dynamics.projection import Projection
+from abstractor.env.provider import Layout, Provider, WarmStart
+from abstractor.errors import UsageError
+from abstractor.spec import AbstractionSpec
+
+
+class BackendProvider(Provider):
+    """One simulator per env, stepped in turn in this process.
+
+    Derived outputs are read from the simulator where the spec maps them to signals
+    (`derived.<name>.truth`, e.g. the chassis pose), and integrated from the projected state otherwise.
+
+    Args:
+        spec: The resolved spec (backend, regimes, sample_dt).
+        backend: The constructed backend.
+        projection: Which signals are the state; which commands the actions drive.
+        derived: Derived plugins by entry name, with the state/action columns of their inputs.
+        regimes: Regime names; `WarmStart.regime` indexes them.
+        num_envs: Number of simulators.
+    """
+
+    def __init__(
+        self,
+        spec: AbstractionSpec,
+        backend: Backend,
+        projection: Projection,
+        derived: Mapping[str, tuple[Derived, list[int]]],
+        regimes: tuple[str, ...],
+        num_envs: int,
+    ) -> None:
+        self.spec, self.backend, self.projection = spec, backend, projection
+        self.device = torch.device("cpu")
+        self.num_envs, self.dt = num_envs, spec.sample_dt
+        catalog = backend.catalog()
+        self.state_columns = catalog.indices(projection.state_signals)
+        commands = catalog.of_kind("command")
+        self.command_names = commands.names
+        self.action_to_command = [self.command_names.index(s) for s in projection.action_signals]
+        self.command_default = np.array(
+            [0.0 if s.bounds is None else float(np.clip(0.0, *s.bounds)) for s in commands]
+        )
+        self.truth: dict[str, list[int | None]] = {}
+        for name, (plugin, _) in derived.items():
+            mapping = spec.derived[name].truth
+            self.truth[name] = [catalog.index(mapping[o]) if o in mapping else None for o in plugin.outputs()]
+        self.plugins = dict(derived)
+        self.layout = Layout(projection.state_names, projection.action_names,
+                             {name: plugin.outputs() for name, (plugin, _) in derived.items()}, regimes)  # fmt: skip
+        self.sims: list[Simulation | None] = [None] * num_envs
+        self.origin: list[np.ndarray] = [np.zeros(len(catalog))] * num_envs
+        n = projection.n_state
+        self.z = torch.zeros(num_envs, n, dtype=torch.float64)
+        self.regime = torch.zeros(num_envs, dtype=torch.long)
+        self.failed = torch.zeros(num_envs, dtype=torch.bool)
+        self.derived = {
+            name: torch.zeros(num_envs, len(p.outputs()), dtype=torch.float64)
+            for name, (p, _) in derived.items()
+        }
+        self.signals = np.zeros((num_envs, len(catalog)))
+
+    def reset(self, env_ids: torch.Tensor, warm: WarmStart) -> None:
+        if len(warm.commands) != len(env_ids):
+            raise UsageError("a BackendProvider reset needs the commands that lead to each warm-start state")
+        for k, env in enumerate(env_ids.tolist()):
+            if self.sims[env] is not None:
+                self.sims[env].close()
+            regime = self.layout.regimes[int(warm.regime[k])]
+            params = self.backend.regime_params.model_validate(self.spec.regimes[regime].backend)
+            sim = self.backend.make(params, int(warm.seed[k]), self.spec.sample_dt)
+            sim.reset()
+            self.sims[env] = sim
+            self.signals[env] = sim.read()
+            self.origin[env] = self.signals[env].copy()
+            self.failed[env] = False
+            self.regime[env] = int(warm.regime[k])
+            for command in warm.commands[k].numpy():
+                if sim.step(command).unstable:
+                    self.failed[env] = True
+                    break
+            self.signals[env] = sim.read()
+        self._refresh(env_ids, warm)
+
+    def _refresh(self, env_ids: torch.Tensor, warm: WarmStart | None) -> None:
+        ids = env_ids.tolist()
+        self.z[env_ids] = torch.from_numpy(self.signals[ids][:, self.state_columns])
+        for name, (plugin, _) in self.plugins.items():
+            values = self.derived[name]
+            if warm is not None:
+                values[env_ids] = warm.derived[name].to(values.dtype)
+            for j, column in enumerate(self.truth[name]):
+                if column is not None:
+                    origin = np.array([self.origin[i][column] for i in ids])
+                    values[env_ids, j] = torch.from_numpy(self.signals[ids, column] - origin)
+            if warm is not None:
+                plugin.reset(values.clone())
+
+    def step(self, action: torch.Tensor) -> None:
+        act = action.detach().cpu().double().numpy()
+        for env, sim in enumerate(self.sims):
+            if sim is None or bool(self.failed[env]):
+                continue
+            command = self.command_default.copy()
+            command[self.action_to_command] = act[env]
+            info = sim.step(command)
+            if info.unstable:
+                self.failed[env] = True
+                continue
+            self.signals[env] = sim.read()
+        all_ids = torch.arange(self.num_envs)
+        self.z.copy_(torch.from_numpy(self.signals[:, self.state_columns]))
+        channels = torch.cat([self.z, action.detach().cpu().double()], dim=-1)
+        for name, (plugin, columns) in self.plugins.items():
+            integrated = plugin.step(channels[:, columns].to(self.derived[name].dtype))
+            self.derived[name].copy_(integrated)
+        self._refresh(all_ids, None)
+
+    def close(self) -> None:
+        for sim in self.sims:
+            if sim is not None:
+                sim.close()

@@ -1,0 +1,50 @@
+"""Assembling providers and tasks from a spec (shared by the learn and transfer stages)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from abstractor import registry as reg
+from abstractor.contracts.backend import Backend
+from abstractor.contracts.derived import Derived
+from abstractor.contracts.task import Task
+from abstractor.dynamics.projection import Projection
+from abstractor.env.provider import Layout
+from abstractor.env.references import Segment
+from abstractor.errors import UsageError
+from abstractor.spec import AbstractionSpec
+
+
+def derived_plugins(spec: AbstractionSpec, projection: Projection) -> dict[str, tuple[Derived, list[int]]]:
+    """Every derived entry: its plugin and the columns of its inputs in [state, action]."""
+    names = [*projection.state_names, *projection.action_names]
+    out = {}
+    for name, section in spec.derived.items():
+        info = reg.derived.get(section.plugin)
+        plugin: Derived = info.obj(info.params.model_validate(section.params), spec.sample_dt)
+        out[name] = (plugin, [names.index(section.inputs[k]) for k in plugin.inputs()])
+    return out
+
+
+def build_backend(spec: AbstractionSpec) -> Backend:
+    info = reg.backends.get(spec.backend.plugin)
+    backend: Backend = info.obj(info.params.model_validate(spec.backend.params))
+    return backend
+
+
+def build_task(
+    spec: AbstractionSpec,
+    layout: Layout,
+    segments: Sequence[Segment],
+    num_envs: int,
+    overrides: dict[str, object] | None = None,
+) -> Task:
+    """The spec's task plugin over `segments`."""
+    if spec.task is None:
+        raise UsageError(f"spec '{spec.name}' has no task section")
+    info = reg.tasks.get(spec.task.plugin)
+    params = info.params.model_validate({**spec.task.params, **(overrides or {})})
+    task: Task = info.obj(params, layout, list(segments), num_envs, spec.sample_dt, torch.device("cpu"))
+    return task

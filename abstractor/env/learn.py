@@ -1,0 +1,106 @@
+"""The learn stage: PPO (or another learner plugin) inside thousands of copies of the frozen NRD.
+
+Writes ``<runs>/<name>/policy-<key>/``: the learner's logs and checkpoints, the exported policy
+(TorchScript, ONNX), ``references.json`` (which recordings the training references came from) and
+``throughput.json`` (NRD environment transitions per second during learning).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from abstractor import registry as reg
+from abstractor.contracts.learner import Learner
+from abstractor.dynamics.checkpoint import load_model
+from abstractor.dynamics.train import TRAIN_SECTIONS, prepare, selected_checkpoint, train, train_dir
+from abstractor.env.build import build_task, derived_plugins
+from abstractor.env.nrd_provider import NRDProvider
+from abstractor.env.references import segments_from_dataset
+from abstractor.env.task_env import RslRlVecEnv, TaskEnv
+from abstractor.errors import UsageError
+from abstractor.runs import COLLECTION_EXCLUDED, run_dir, stage_key
+from abstractor.spec import AbstractionSpec
+
+LEARN_SECTIONS = (*TRAIN_SECTIONS, "task", "learner", "shield")
+
+
+def learn_key(spec: AbstractionSpec) -> str:
+    return stage_key(spec, LEARN_SECTIONS, exclude=(*COLLECTION_EXCLUDED, "derived.*.truth"))
+
+
+def learn_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
+    return run_dir(spec, runs_dir) / f"policy-{learn_key(spec)}"
+
+
+def reference_length(spec: AbstractionSpec) -> int:
+    """Samples of a reference: the task's `reference_s` (11 s by default)."""
+    assert spec.task is not None
+    seconds = float(spec.task.params.get("reference_s", 11.0))
+    return round(seconds / spec.sample_dt)
+
+
+def history_length(spec: AbstractionSpec, model_context: int) -> int:
+    """Warm-start samples: enough for the NRD's context and the task's own history."""
+    assert spec.task is not None
+    params = spec.task.params
+    task_history = int(params.get("history", 10)) * int(params.get("action_repeat", 5))
+    return max(model_context, task_history) + 1
+
+
+def learn(spec: AbstractionSpec, runs_dir: str | Path = "runs") -> Path:
+    """Train the policy of `spec` in its frozen, selected NRD (training the NRD first if needed).
+
+    Returns:
+        The policy directory, holding the exported policy.
+    """
+    if spec.task is None or spec.learner is None:
+        raise UsageError(f"spec '{spec.name}' needs task and learner sections to learn a policy")
+    nrd = train_dir(spec, runs_dir)
+    if not (nrd / "selection.json").is_file():
+        train(spec, runs_dir)
+    out = learn_dir(spec, runs_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / "done.json").is_file():
+        return out
+    prep = prepare(spec, runs_dir, nrd)
+    model, meta = load_model(selected_checkpoint(nrd), prep.meta)
+    derived = derived_plugins(spec, prep.projection)
+    regimes = tuple(spec.regimes)
+    history = history_length(spec, model.context_length)
+    segments = segments_from_dataset(
+        prep.dataset, prep.projection, derived, prep.regimes, spec.learner.references_per_regime,
+        reference_length(spec), history, seed=spec.training.seed,
+    )  # fmt: skip
+    (out / "references.json").write_text(
+        json.dumps([{"regime": s.regime, "source": s.source} for s in segments])
+    )
+    learner_section = spec.learner
+    provider = NRDProvider(model, prep.projection, meta.normalization, derived, regimes,
+                           learner_section.num_envs, spec.sample_dt, context=learner_section.nrd_context)  # fmt: skip
+    task = build_task(spec, provider.layout, segments, learner_section.num_envs)
+    env = TaskEnv(task, provider)
+    info = reg.learners.get(learner_section.plugin)
+    learner: Learner = info.obj(info.params.model_validate(learner_section.params))
+    started = time.perf_counter()
+    steps_before = _env_steps(env)
+    checkpoint = learner.learn(RslRlVecEnv(env), out / "learner")
+    elapsed = time.perf_counter() - started
+    transitions = (_env_steps(env) - steps_before) * env.num_envs
+    exports = learner.export(checkpoint, out)
+    throughput = {
+        "policy_steps_per_s": transitions / elapsed,
+        "dynamics_steps_per_s": transitions * task.action_repeat / elapsed,
+        "num_envs": env.num_envs,
+        "wall_s": elapsed,
+    }
+    (out / "throughput.json").write_text(json.dumps(throughput, indent=2))
+    (out / "done.json").write_text(
+        json.dumps({"checkpoint": str(checkpoint), "exports": [str(p) for p in exports]})
+    )
+    return out
+
+
+def _env_steps(env: TaskEnv) -> int:
+    return int(getattr(env, "total_steps", 0))

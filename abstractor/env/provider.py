@@ -1,0 +1,98 @@
+"""The provider contract: the reduced state of `num_envs` systems, advanced one model step at a time.
+
+Two implementations: `NRDProvider` (the frozen model, all envs in one batch) and `BackendProvider`
+(the high-fidelity simulators, the state projected through P). Tasks see only this interface, so
+transfer is "swap the provider".
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+
+import torch
+
+from abstractor.errors import UsageError
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Names of the state, action and derived channels, for tasks written on named channels."""
+
+    state: tuple[str, ...]
+    action: tuple[str, ...]
+    derived: dict[str, tuple[str, ...]]
+    regimes: tuple[str, ...]
+
+    def s(self, name: str) -> int:
+        """Column of state channel `name`."""
+        return self._index(self.state, name, "state")
+
+    def a(self, name: str) -> int:
+        """Column of action channel `name`."""
+        return self._index(self.action, name, "action")
+
+    def d(self, output: str, name: str) -> int:
+        """Column of output `name` of derived entry `output`."""
+        if output not in self.derived:
+            raise UsageError(f"the spec has no derived output '{output}' (known: {', '.join(self.derived)})")
+        return self._index(self.derived[output], name, f"derived '{output}'")
+
+    @staticmethod
+    def _index(names: tuple[str, ...], name: str, what: str) -> int:
+        if name not in names:
+            raise UsageError(f"no {what} channel '{name}' (known: {', '.join(names)})")
+        return names.index(name)
+
+
+@dataclass
+class WarmStart:
+    """How a set of envs restarts: recorded history ending at the current state.
+
+    Attributes:
+        z: States, the last one current. Shape: (n, H, n_state).
+        a: Actions applied after each state; the last row is replaced by the policy. Shape: (n, H, n_action).
+        regime: Regime index per env. Shape: (n,).
+        derived: Derived outputs at the current state, per derived entry. Shape: (n, n_outputs).
+        seed: Scene seed per env (rebuilds the simulator's terrain). Shape: (n,).
+        commands: Backend commands to replay from the simulator's reset to reach the current state, per
+            env (BackendProvider only); shapes (steps, n_commands).
+    """
+
+    z: torch.Tensor
+    a: torch.Tensor
+    regime: torch.Tensor
+    derived: dict[str, torch.Tensor]
+    seed: torch.Tensor
+    commands: list[torch.Tensor] = field(default_factory=list)
+
+
+class Provider(abc.ABC):
+    """Reduced state of `num_envs` systems (physical units).
+
+    Attributes:
+        z: Current states. Shape: (num_envs, n_state).
+        derived: Current derived outputs per entry. Shape: (num_envs, n_outputs).
+        regime: Regime index per env. Shape: (num_envs,).
+        failed: The system of an env diverged or went unstable since its reset. Shape: (num_envs,).
+    """
+
+    layout: Layout
+    num_envs: int
+    dt: float
+    device: torch.device
+    z: torch.Tensor
+    derived: dict[str, torch.Tensor]
+    regime: torch.Tensor
+    failed: torch.Tensor
+
+    @abc.abstractmethod
+    def reset(self, env_ids: torch.Tensor, warm: WarmStart) -> None:
+        """Restart envs `env_ids` (shape (n,)) from `warm`."""
+
+    @abc.abstractmethod
+    def step(self, action: torch.Tensor) -> None:
+        """Advance every env by one model step holding `action` (shape (num_envs, n_action))."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release resources."""

@@ -1,0 +1,169 @@
+"""Reference segments: recorded histories that tasks track and warm-start from.
+
+Training references are windows cut from held-out dataset episodes (the NRD never trained on them).
+Evaluation references are fresh rest-start recordings made with the backend itself, seeded by the
+spec's transfer seed, so the simulator can rebuild each one exactly: reset with the same scene seed,
+replay the first `history − 1` commands, and the state equals the recording.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from abstractor import registry as reg
+from abstractor.contracts.backend import Backend
+from abstractor.contracts.derived import Derived
+from abstractor.data.reader import Dataset
+from abstractor.dynamics.projection import Projection
+from abstractor.errors import UsageError
+from abstractor.spec import AbstractionSpec
+
+DerivedPlugins = Mapping[str, tuple[Derived, list[int]]]
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One reference.
+
+    Attributes:
+        regime: Regime name.
+        seed: Scene seed (rebuilds the simulator's terrain).
+        history: Leading samples that form the warm-start history; the reference proper follows.
+        z: States. Shape: (history + length, n_state).
+        a: Actions applied after each state. Shape: like z with n_action.
+        derived: Derived outputs per entry, zero at sample 0. Shape: (history + length, n_outputs).
+        commands: Backend commands from the simulator's reset to sample `history − 1`, or None when
+            the segment cannot be replayed (a mid-episode window). Shape: (history − 1, n_commands).
+        source: Where it came from, for reports.
+    """
+
+    regime: str
+    seed: int
+    history: int
+    z: torch.Tensor
+    a: torch.Tensor
+    derived: dict[str, torch.Tensor]
+    commands: torch.Tensor | None
+    source: str
+
+    @property
+    def length(self) -> int:
+        """Samples after the history."""
+        return self.z.shape[0] - self.history
+
+
+def integrate_all(derived: DerivedPlugins, z: torch.Tensor, a: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Derived outputs along one recording, starting at zero. z: (T, n), a: (T, m)."""
+    channels = torch.cat([z, a], dim=-1).double()
+    out = {}
+    for name, (plugin, columns) in derived.items():
+        plugin.reset(torch.zeros(1, len(plugin.outputs()), dtype=torch.float64))
+        steps = [torch.zeros(len(plugin.outputs()), dtype=torch.float64)]
+        steps += [plugin.step(channels[t : t + 1, columns])[0] for t in range(1, len(z))]
+        out[name] = torch.stack(steps)
+    return out
+
+
+def segments_from_dataset(
+    dataset: Dataset,
+    projection: Projection,
+    derived: DerivedPlugins,
+    regimes: Sequence[str],
+    per_regime: int,
+    length: int,
+    history: int,
+    seed: int,
+    split: str = "val",
+) -> list[Segment]:
+    """`per_regime` random windows of `history + length` samples from episodes of `split`."""
+    rng = np.random.default_rng(seed)
+    segments = []
+    for regime in regimes:
+        records = [r for r in dataset.select(split=split, regime=regime) if r.length >= history + length]
+        if not records:
+            raise UsageError(
+                f"no {split} episode of regime '{regime}' is long enough for a reference of "
+                f"{history} + {length} samples; shorten the task's reference or collect longer episodes"
+            )
+        for _ in range(per_regime):
+            record = records[int(rng.integers(len(records)))]
+            start = int(rng.integers(0, record.length - history - length + 1))
+            z, a = projection.project(dataset, record.id)
+            zs = torch.from_numpy(z[start : start + history + length]).double()
+            acts = torch.from_numpy(a[start : start + history + length]).double()
+            segments.append(Segment(regime, record.seed, history, zs, acts, integrate_all(derived, zs, acts), None,
+                                    f"episode {record.id} [{start}:{start + history + length}]"))  # fmt: skip
+    return segments
+
+
+def record_references(
+    spec: AbstractionSpec,
+    backend: Backend,
+    projection: Projection,
+    derived: DerivedPlugins,
+    regime: str,
+    count: int,
+    length: int,
+    history: int,
+    seed: int,
+) -> list[Segment]:
+    """`count` rest-start recordings of `regime`, driven by the spec's excitation.
+
+    Derived outputs that the spec maps to backend signals (`truth`) are read from the simulator,
+    relative to the start; the others are integrated from the recorded states.
+    """
+    if spec.collection is None:
+        raise UsageError(f"spec '{spec.name}' has no collection section to draw reference maneuvers from")
+    catalog = backend.catalog()
+    commands = catalog.of_kind("command")
+    section = spec.collection.excitation
+    info = reg.excitations.get(section.plugin)
+    excitation = info.obj(info.params.model_validate({**section.params, **spec.regimes[regime].excitation}))
+    params = backend.regime_params.model_validate(spec.regimes[regime].backend)
+    state_columns = catalog.indices(projection.state_signals)
+    action_columns = [commands.names.index(s) for s in projection.action_signals]
+    regime_index = list(spec.regimes).index(regime)
+    segments: list[Segment] = []
+    attempt = 0
+    while len(segments) < count:
+        scene = int(np.random.SeedSequence([seed, regime_index, attempt]).generate_state(1)[0])
+        attempt += 1
+        if attempt > 3 * count + 10:
+            raise UsageError(f"could not record {count} stable references in regime '{regime}'")
+        maneuver = excitation.episode(np.random.default_rng(scene), commands, spec.sample_dt).commands
+        if len(maneuver) < history + length:
+            raise UsageError(
+                f"the excitation's maneuvers in regime '{regime}' are shorter than a reference of "
+                f"{history} + {length} samples"
+            )
+        sim = backend.make(params, scene, spec.sample_dt)
+        sim.reset()
+        rows = [sim.read()]
+        stable = True
+        for command in maneuver[: history + length - 1]:
+            step = sim.step(command)
+            if step.unstable or step.terminated:
+                stable = False
+                break
+            rows.append(sim.read())
+        sim.close()
+        if not stable:
+            continue
+        signals = np.stack(rows)
+        cmds = maneuver[: history + length]
+        z = torch.from_numpy(signals[:, state_columns]).double()
+        a = torch.from_numpy(cmds[:, action_columns]).double()
+        outputs = integrate_all(derived, z, a)
+        for name, (plugin, _) in derived.items():
+            for j, output in enumerate(plugin.outputs()):
+                signal = spec.derived[name].truth.get(output)
+                if signal is not None:
+                    column = catalog.index(signal)
+                    outputs[name][:, j] = torch.from_numpy(signals[:, column] - signals[0, column])
+        segments.append(Segment(regime, scene, history, z, a, outputs,
+                                torch.from_numpy(cmds[: history - 1]).double(), f"rest-start recording {attempt - 1}"))  # fmt: skip
+    return segments

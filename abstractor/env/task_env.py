@@ -1,0 +1,152 @@
+"""`TaskEnv(task, provider, shield)`: one batched environment for learning and for transfer, with the
+gymnasium vector API and an rsl-rl `VecEnv` adapter."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from abstractor.contracts.shield import Shield
+from abstractor.contracts.task import Task
+from abstractor.env.provider import Provider
+
+
+class TaskEnv:
+    """Steps a provider under a task: action processing, action repeat, rewards, auto-reset.
+
+    Args:
+        task: The task (observations, reward, terminations, resets, action processing).
+        provider: The dynamics (NRD or simulator).
+        shield: Optional safety filter of the model action.
+    """
+
+    def __init__(self, task: Task, provider: Provider, shield: Shield | None = None) -> None:
+        self.task, self.provider, self.shield = task, provider, shield
+        self.num_envs = provider.num_envs
+        self.device = provider.device
+        self.num_actions = task.n_actions
+        self.max_episode_length = task.max_steps
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self.obs = torch.zeros(self.num_envs, task.n_obs, device=self.device)
+        self.rewards = torch.zeros(self.num_envs, device=self.device)
+        self.dones = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        self.last_action = torch.zeros(self.num_envs, len(provider.layout.action), device=self.device)
+        self.total_steps = 0
+        self.reset_all()
+
+    def reset_all(self) -> torch.Tensor:
+        ids = torch.arange(self.num_envs, device=self.device)
+        self._reset(ids)
+        self.obs.copy_(self.task.observe(self.provider))
+        return self.obs
+
+    def _reset(self, ids: torch.Tensor) -> None:
+        warm = self.task.reset(ids, self.provider)
+        self.provider.reset(ids, warm)
+        self.episode_length_buf[ids] = 0
+
+    def step(
+        self, raw: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, dict[str, Any]]:
+        """One policy step.
+
+        Args:
+            raw: Policy outputs. Shape: (num_envs, n_actions).
+
+        Returns:
+            observations (num_envs, n_obs), rewards (num_envs,), terminated and truncated flags
+            (num_envs,), and extras with per-env "metrics".
+        """
+        action = self.task.process_action(raw.to(self.device))
+        if self.shield is not None:
+            action, _ = self.shield.filter(self.last_action, action)
+        self.last_action.copy_(action)
+        for _ in range(self.task.action_repeat):
+            self.provider.step(action)
+        self.task.after_step(self.provider)
+        self.episode_length_buf += 1
+        self.total_steps += 1
+        self.rewards.copy_(self.task.reward(self.provider))
+        terminated = self.task.terminated(self.provider) | self.provider.failed
+        truncated = (
+            self.task.truncated() | (self.episode_length_buf >= self.max_episode_length)
+        ) & ~terminated
+        metrics = {k: v.clone() for k, v in self.task.metrics().items()}
+        done = terminated | truncated
+        self.dones.copy_(done)
+        if done.any():
+            self._reset(done.nonzero().flatten())
+        self.obs.copy_(self.task.observe(self.provider))
+        return self.obs, self.rewards, terminated, truncated, {"metrics": metrics}
+
+
+class GymVectorEnv:
+    """The gymnasium vector API (numpy in, numpy out) over a `TaskEnv`."""
+
+    def __init__(self, env: TaskEnv) -> None:
+        import gymnasium as gym
+
+        self.env = env
+        self.num_envs = env.num_envs
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (env.task.n_obs,), np.float32)
+        self.single_action_space = gym.spaces.Box(-np.inf, np.inf, (env.num_actions,), np.float32)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is not None:
+            torch.manual_seed(seed)
+        return self.env.reset_all().cpu().numpy().copy(), {}
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        obs, rew, term, trunc, extras = self.env.step(torch.as_tensor(actions, dtype=torch.float32))
+        info = {k: v.cpu().numpy() for k, v in extras["metrics"].items()}
+        return (
+            obs.cpu().numpy().copy(),
+            rew.cpu().numpy().copy(),
+            term.cpu().numpy(),
+            trunc.cpu().numpy(),
+            info,
+        )
+
+    def close(self) -> None:
+        self.env.provider.close()
+
+
+class RslRlVecEnv:
+    """The rsl-rl 5.x `VecEnv` interface over a `TaskEnv` (TensorDict groups "policy" and "critic")."""
+
+    def __init__(self, env: TaskEnv, cfg: dict[str, Any] | None = None) -> None:
+        self.env = env
+        self.num_envs = env.num_envs
+        self.num_actions = env.num_actions
+        self.max_episode_length = env.max_episode_length
+        self.device = env.device
+        self.cfg = cfg or {}
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return self.env.episode_length_buf
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        self.env.episode_length_buf.copy_(value)
+
+    def get_observations(self) -> Any:
+        from tensordict import TensorDict
+
+        # A new tensor every call: rsl-rl stores a step's observations only after the next step.
+        obs = self.env.obs.clone()
+        return TensorDict({"policy": obs, "critic": obs}, batch_size=[self.num_envs])
+
+    def step(self, actions: torch.Tensor) -> tuple[Any, torch.Tensor, torch.Tensor, dict[str, Any]]:
+        _, rewards, terminated, truncated, extras = self.env.step(actions)
+        log = {f"/task/{k}": v.float().mean() for k, v in extras["metrics"].items()}
+        dones = (terminated | truncated).long()
+        return self.get_observations(), rewards, dones, {"time_outs": truncated, "log": log}

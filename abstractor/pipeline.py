@@ -1,0 +1,113 @@
+"""`abstractor run`: collect → train → select → learn → transfer → report, each stage cached by the
+hash of the spec sections it depends on, each resumable."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from abstractor.data import collect
+from abstractor.dynamics.train import selected_checkpoint, train, train_dir
+from abstractor.env.build import build_backend
+from abstractor.env.learn import learn, learn_dir
+from abstractor.env.transfer import transfer
+from abstractor.report.html import learning_curve, table_html, transfer_figures, write_report
+from abstractor.spec import AbstractionSpec
+
+
+def backend_steps_per_second(spec: AbstractionSpec, seconds: float = 1.0) -> dict[str, float]:
+    """Single-process steps/s of the backend per regime, after a short untimed warm-up."""
+    backend = build_backend(spec)
+    commands = backend.catalog().of_kind("command")
+    mid = np.array(
+        [0.0 if s.bounds is None else 0.3 * (s.bounds[1] - s.bounds[0]) + s.bounds[0] for s in commands]
+    )
+    out = {}
+    for name, regime in spec.regimes.items():
+        sim = backend.make(backend.regime_params.model_validate(regime.backend), 0, spec.sample_dt)
+        sim.reset()
+        for _ in range(20):
+            sim.step(mid)
+        steps = max(1, round(seconds / spec.sample_dt))
+        started = time.perf_counter()
+        for _ in range(steps):
+            sim.step(mid)
+        out[name] = steps / (time.perf_counter() - started)
+        sim.close()
+    return out
+
+
+def run(
+    spec: AbstractionSpec, runs_dir: str | Path = "runs", say: Callable[[str], None] = print
+) -> tuple[Path, dict[str, float]]:
+    """The whole pipeline; returns the report path and the wall time of each stage (s)."""
+    times: dict[str, float] = {}
+
+    def stage(name: str, work: Callable[[], Any]) -> Any:
+        say(f"stage {name} ...")
+        started = time.perf_counter()
+        result = work()
+        times[name] = time.perf_counter() - started
+        say(f"stage {name} done in {times[name]:.1f} s")
+        return result
+
+    stage("collect", lambda: collect(spec, runs_dir))
+    nrd = stage("train + select", lambda: train(spec, runs_dir))
+    policy = stage("learn", lambda: learn(spec, runs_dir))
+    result = stage("transfer", lambda: transfer(spec, runs_dir))
+    report = stage("report", lambda: build_report(spec, runs_dir, nrd, policy, result, times))
+    return report, times
+
+
+def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy: Path, transfer_json: Path,
+                 times: dict[str, float]) -> Path:  # fmt: skip
+    out = Path(runs_dir) / spec.name / f"report-{policy.name.removeprefix('policy-')}"
+    out.mkdir(parents=True, exist_ok=True)
+    data = json.loads(transfer_json.read_text())
+    sections: list[tuple[str, str, list[Path]]] = []
+    stage_rows = [{"stage": k, "wall time (s)": v} for k, v in times.items()]
+    sections.append(("Stages", table_html(stage_rows, ["stage", "wall time (s)"]), []))
+    selection = json.loads((nrd / "selection.json").read_text())
+    sections.append((
+        "NRD training and selection",
+        f"<p>selected checkpoint: {selected_checkpoint(nrd).name} (rollout score {selection['selected_score']:.4f});"
+        f" best one-step epoch {selection['best_one_step_epoch'] + 1}.</p>",
+        [p for p in (nrd / "training.png", nrd / "rollout.png") if p.is_file()],
+    ))  # fmt: skip
+    curve = learning_curve(policy / "learner", out)
+    sections.append(("Policy learning (PPO in the frozen NRD)", "", [curve] if curve else []))
+    rows = [{"regime": r, **v} for r, v in data["summary"].items()]
+    columns = ["regime", "references", "completed", "median_xy_rmse", "mean_xy_rmse", "iqr_low", "iqr_high",
+               "median_yaw_rmse", "median_final_error"]  # fmt: skip
+    sections.append(
+        ("Closed-loop transfer in the simulator", table_html(rows, columns), transfer_figures(data, out))
+    )
+    throughput = (
+        json.loads((policy / "throughput.json").read_text()) if (policy / "throughput.json").is_file() else {}
+    )
+    backend = backend_steps_per_second(spec)
+    speed_rows = [{"provider": "NRD (during PPO)", "dynamics steps/s": throughput.get("dynamics_steps_per_s", float("nan")),
+                   "num_envs": throughput.get("num_envs", "")}]  # fmt: skip
+    speed_rows += [
+        {"provider": f"backend, {r} (1 process)", "dynamics steps/s": v, "num_envs": 1}
+        for r, v in backend.items()
+    ]
+    sections.append(
+        (
+            "Throughput: NRD environment vs simulator",
+            table_html(speed_rows, ["provider", "dynamics steps/s", "num_envs"]),
+            [],
+        )
+    )
+    (out / "summary.json").write_text(
+        json.dumps({"times": times, "transfer": data["summary"], "throughput": speed_rows}, indent=2)
+    )
+    return write_report(out, f"abstractor run: {spec.name}", sections)
+
+
+__all__ = ["build_report", "learn_dir", "run", "train_dir"]

@@ -1,0 +1,125 @@
+"""The run report: one HTML page with the tables and figures of every stage, plus PNG/CSV/JSON."""
+
+from __future__ import annotations
+
+import csv
+import html
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+
+def transfer_figures(transfer: dict[str, Any], out: Path) -> list[Path]:
+    """XY paths of reference and policy per regime, and the median XY RMSE bar chart with IQR."""
+    results, summary = transfer["references"], transfer["summary"]
+    regimes = list(summary)
+    fig, axes = plt.subplots(1, len(regimes), figsize=(5 * len(regimes), 4.5), squeeze=False)
+    for ax, regime in zip(axes[0], regimes, strict=True):
+        for r in [r for r in results if r["regime"] == regime][:8]:
+            ref, path = np.array(r["reference"]), np.array(r["path"])
+            line = ax.plot(ref[:, 0], ref[:, 1], linewidth=2.5, alpha=0.35)[0]
+            if len(path):
+                style = "-" if r["status"] == "completed" else ":"
+                ax.plot(path[:, 0], path[:, 1], style, color=line.get_color(), linewidth=1.2)
+        ax.set_title(f"{regime}: reference (wide) vs policy in the simulator")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    fig.tight_layout()
+    paths_png = out / "transfer_paths.png"
+    fig.savefig(paths_png, dpi=100)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(1.8 * len(regimes) + 2, 3.5))
+    medians = [summary[r]["median_xy_rmse"] for r in regimes]
+    low = [summary[r]["median_xy_rmse"] - summary[r]["iqr_low"] for r in regimes]
+    high = [summary[r]["iqr_high"] - summary[r]["median_xy_rmse"] for r in regimes]
+    ax.bar(regimes, medians, yerr=[low, high], capsize=6, color="#6a8caf")
+    ax.set_ylabel("median XY RMSE (m), IQR whiskers")
+    ax.set_title("closed-loop transfer")
+    fig.tight_layout()
+    bars_png = out / "transfer_bars.png"
+    fig.savefig(bars_png, dpi=100)
+    plt.close(fig)
+    with (out / "transfer.csv").open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(
+            ["regime", "seed", "status", "steps", "xy_rmse", "mean_error", "final_error", "yaw_rmse"]
+        )
+        for r in results:
+            writer.writerow([r["regime"], r["seed"], r["status"], r["steps"], r["xy_rmse"], r["mean_error"],
+                             r["final_error"], r["yaw_rmse"]])  # fmt: skip
+    return [paths_png, bars_png]
+
+
+def learning_curve(log_dir: Path, out: Path) -> Path | None:
+    """Mean PPO episode reward per iteration, read from the learner's TensorBoard events."""
+    try:
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    except ImportError:
+        return None
+    accumulator = EventAccumulator(str(log_dir))
+    accumulator.Reload()
+    tags = [t for t in accumulator.Tags().get("scalars", []) if "reward" in t.lower() and "mean" in t.lower()]
+    if not tags:
+        return None
+    events = accumulator.Scalars(tags[0])
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([e.step for e in events], [e.value for e in events])
+    ax.set_xlabel("PPO iteration")
+    ax.set_ylabel(tags[0])
+    ax.set_title("policy learning in the frozen NRD")
+    fig.tight_layout()
+    path = out / "ppo_curve.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _table(rows: list[dict[str, Any]], columns: list[str]) -> str:
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in columns)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(_fmt(row.get(c, '')))}</td>" for c in columns) + "</tr>"
+        for row in rows
+    )
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def write_report(out: Path, title: str, sections: list[tuple[str, str, list[Path]]]) -> Path:
+    """An HTML page of (heading, html body, images) sections; images are referenced relative to `out`."""
+    parts = [f"<h1>{html.escape(title)}</h1>"]
+    for heading, body, images in sections:
+        parts.append(f"<h2>{html.escape(heading)}</h2>{body}")
+        for image in images:
+            rel = (
+                Path(image).resolve().relative_to(out.resolve())
+                if Path(image).resolve().is_relative_to(out.resolve())
+                else image
+            )
+            parts.append(f'<p><img src="{html.escape(str(rel))}" style="max-width:100%"></p>')
+    style = ("body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;margin:1em 0}"
+             "td,th{border:1px solid #bbb;padding:4px 8px;text-align:right}th{background:#eee}")  # fmt: skip
+    page = f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title><style>{style}</style></head><body>{''.join(parts)}</body></html>"
+    path = out / "report.html"
+    path.write_text(page)
+    return path
+
+
+def table_html(rows: list[dict[str, Any]], columns: list[str]) -> str:
+    """An HTML table of `rows` (dicts) over `columns`."""
+    return _table(rows, columns)
+
+
+def dump_json(path: Path, data: Any) -> None:
+    path.write_text(json.dumps(data, indent=2))

@@ -1,0 +1,3 @@
+"""Built-in RL task plugins (importing this registers them)."""
+
+from plugins.tasks import trajectory_tracking  # noqa: F401
