@@ -57,8 +57,14 @@ def run(
         return result
 
     stage("collect", lambda: collect(spec, runs_dir))
-    nrd = stage("train + select", lambda: train(spec, runs_dir))
-    policy = stage("learn", lambda: learn(spec, runs_dir))
+
+    def epoch_line(kind: str, epoch: int, k: int, values: dict[str, float]) -> None:
+        if kind == "epoch":
+            say(f"  NRD epoch {epoch + 1}/{spec.training.epochs}: val loss {values['val_loss']:.4f}, "
+                f"rollout score S {values['score']:.4f}")  # fmt: skip
+
+    nrd = stage("train + select", lambda: train(spec, runs_dir, epoch_line))
+    policy = stage("learn", lambda: learn(spec, runs_dir, say))
     result = stage("transfer", lambda: transfer(spec, runs_dir))
     report = stage("report", lambda: build_report(spec, runs_dir, nrd, policy, result, times))
     return report, times

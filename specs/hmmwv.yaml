@@ -80,10 +80,11 @@ task:
   params: {reference_s: 11.0, action_repeat: 5, max_steps: 180, history: 10, preview: 10}
 learner:
   plugin: rsl_rl.ppo
-  num_envs: 256
-  nrd_context: 16
+  # CPU-sized: 128 envs, the last 8 tokens fed to the NRD (the paper: 2048 envs, k = 16, in `paper`).
+  num_envs: 128
+  nrd_context: 8
   references_per_regime: 20
-  params: {iterations: 100, num_steps_per_env: 64}
+  params: {iterations: 150, num_steps_per_env: 64, num_mini_batches: 4}
 transfer:
   references_per_regime: 20
 search:
@@ -115,4 +116,4 @@ profiles:
     model:
       params: {n_layer: 8, n_head: 8, n_embd: 256, context: 128, head_hidden: 256, position: learned}
     training: {epochs: 80, batches_per_epoch: 2000, warmup_steps: 1000}
-    learner: {num_envs: 2048, params: {iterations: 1000}}
+    learner: {num_envs: 2048, nrd_context: 16, params: {iterations: 1000, num_mini_batches: 8}}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from abstractor import registry as reg
@@ -49,7 +50,9 @@ def history_length(spec: AbstractionSpec, model_context: int) -> int:
     return max(model_context, task_history) + 1
 
 
-def learn(spec: AbstractionSpec, runs_dir: str | Path = "runs") -> Path:
+def learn(
+    spec: AbstractionSpec, runs_dir: str | Path = "runs", say: Callable[[str], None] | None = None
+) -> Path:
     """Train the policy of `spec` in its frozen, selected NRD (training the NRD first if needed).
 
     Returns:
@@ -83,6 +86,14 @@ def learn(spec: AbstractionSpec, runs_dir: str | Path = "runs") -> Path:
     env = TaskEnv(task, provider)
     info = reg.learners.get(learner_section.plugin)
     learner: Learner = info.obj(info.params.model_validate(learner_section.params))
+    if say is not None and hasattr(learner, "set_progress"):
+        every = max(1, int(learner_section.params.get("iterations", 100)) // 20)
+
+        def progress(done: int, total: int, reward: float) -> None:
+            if done % every == 0 or done == total:
+                say(f"  PPO iteration {done}/{total}: mean episode return {reward:.3f}")
+
+        learner.set_progress(progress)
     started = time.perf_counter()
     steps_before = _env_steps(env)
     checkpoint = learner.learn(RslRlVecEnv(env), out / "learner")

@@ -1,0 +1,87 @@
+"""`abstractor run` end to end at the HMMWV smoke profile, and the TaskEnv contract on the simulator."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from abstractor.cli.main import app
+from abstractor.dynamics.checkpoint import read_meta
+from abstractor.dynamics.train import selected_checkpoint, train_dir
+from abstractor.env.backend_provider import BackendProvider
+from abstractor.env.build import build_backend, build_task, derived_plugins
+from abstractor.env.learn import history_length, learn_dir, reference_length
+from abstractor.env.references import record_references
+from abstractor.env.task_env import GymVectorEnv, TaskEnv
+from abstractor.spec import load_spec
+from tests.conftest import ROOT
+
+SPEC = ROOT / "specs" / "hmmwv.yaml"
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    runs = tmp_path_factory.mktemp("runs")
+    result = CliRunner().invoke(app, ["run", str(SPEC), "-p", "smoke", "--runs-dir", str(runs)])
+    assert result.exit_code == 0, result.output
+    return runs, result.stdout
+
+
+def test_run_writes_every_stage_and_the_report(smoke_run: tuple[Path, str]) -> None:
+    runs, output = smoke_run
+    spec = load_spec(SPEC, "smoke")
+    for stage in ("collect", "train + select", "learn", "transfer", "report", "total"):
+        assert stage in output
+    policy = learn_dir(spec, runs)
+    for name in ("policy.pt", "policy.onnx", "throughput.json", "transfer.json"):
+        assert (policy / name).is_file(), name
+    transfer = json.loads((policy / "transfer.json").read_text())
+    assert set(transfer["summary"]) == {"flat", "soft", "bumpy"}
+    assert all(s["references"] == 2 for s in transfer["summary"].values())
+    assert all(np.isfinite(r["xy_rmse"]) for r in transfer["references"])
+    report = next(runs.glob("hmmwv/report-*/report.html"))
+    page = report.read_text()
+    assert "Closed-loop transfer" in page and "Throughput" in page and "transfer_bars.png" in page
+
+
+def test_run_again_reuses_every_stage(smoke_run: tuple[Path, str]) -> None:
+    runs, _ = smoke_run
+    result = CliRunner().invoke(app, ["run", str(SPEC), "-p", "smoke", "--runs-dir", str(runs)])
+    assert result.exit_code == 0, result.output
+    # Changing only the transfer section does not retrain the NRD or the policy.
+    spec = load_spec(SPEC, "smoke")
+    changed = load_spec(SPEC, "smoke", ["transfer.references_per_regime=1"])
+    assert train_dir(spec, runs) == train_dir(changed, runs)
+    assert learn_dir(spec, runs) == learn_dir(changed, runs)
+    assert train_dir(spec, runs) != train_dir(load_spec(SPEC, "smoke", ["training.seed=5"]), runs)
+
+
+def test_task_env_vector_api_on_the_simulator(smoke_run: tuple[Path, str]) -> None:
+    runs, _ = smoke_run
+    spec = load_spec(SPEC, "smoke")
+    meta = read_meta(selected_checkpoint(train_dir(spec, runs)))
+    backend = build_backend(spec)
+    derived = derived_plugins(spec, meta.projection)
+    history = history_length(spec, int(meta.model_params["context"]))
+    segments = record_references(spec, backend, meta.projection, derived, "flat", 2, reference_length(spec),
+                                 history, seed=7)  # fmt: skip
+    provider = BackendProvider(spec, backend, meta.projection, derived, tuple(spec.regimes), 2)
+    task = build_task(spec, provider.layout, segments, 2, {"evaluation": True})
+    env = GymVectorEnv(TaskEnv(task, provider))
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (2, task.n_obs) and obs.dtype == np.float32
+    assert env.observation_space.contains(obs)
+    # Replaying the reference's own commands from the warm start tracks it closely.
+    first = segments[0]
+    assert torch.allclose(provider.z[0], first.z[first.history - 1], atol=1e-6)
+    for _ in range(3):
+        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample() * 0)
+        assert obs.shape == (2, task.n_obs) and reward.shape == (2,)
+        assert terminated.dtype == bool and truncated.dtype == bool
+        assert np.isfinite(obs).all()
+    env.close()
