@@ -4,6 +4,7 @@ hash of the spec sections it depends on, each resumable."""
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -93,6 +94,11 @@ def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy:
     sections.append(
         ("Closed-loop transfer in the simulator", table_html(rows, columns), transfer_figures(data, out))
     )
+    frames = sorted((policy / "frames").glob("*.png"))
+    if frames:
+        (out / "frames").mkdir(exist_ok=True)
+        copies = [Path(shutil.copy(frame, out / "frames" / frame.name)) for frame in frames]
+        sections.append(("Rendered frames of transfer rollouts", "", copies))
     throughput = (
         json.loads((policy / "throughput.json").read_text()) if (policy / "throughput.json").is_file() else {}
     )

@@ -47,6 +47,7 @@ def test_run_writes_every_stage_and_the_report(smoke_run: tuple[Path, str]) -> N
     report = next(runs.glob("hmmwv/report-*/report.html"))
     page = report.read_text()
     assert "Closed-loop transfer" in page and "Throughput" in page and "transfer_bars.png" in page
+    assert "Rendered frames of transfer rollouts" in page and list(report.parent.glob("frames/*.png"))
 
 
 def test_run_again_reuses_every_stage(smoke_run: tuple[Path, str]) -> None:

@@ -33,7 +33,11 @@ def load_policy(policy_dir: Path) -> Any:
     path = policy_dir / "policy.pt"
     if not path.is_file():
         raise UsageError(f"{policy_dir} holds no exported policy (policy.pt); run `abstractor learn` first")
-    return torch.jit.load(str(path))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # torch 2.13 deprecates TorchScript loading
+        return torch.jit.load(str(path))
 
 
 def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: Path | None = None) -> Path:
@@ -57,7 +61,8 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
     task = build_task(spec, provider.layout, segments, len(segments), {"evaluation": True})
     env = TaskEnv(task, provider)
     policy = load_policy(policy_dir)
-    results = run_battery(env, policy, segments)
+    frames_dir = policy_dir / "frames"
+    results = run_battery(env, policy, segments, frames_dir)
     summary = summarize(results, regimes)
     out = policy_dir / "transfer.json"
     out.write_text(json.dumps({"references": results, "summary": summary}, indent=2))
@@ -66,8 +71,18 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
 
 
 @torch.no_grad()
-def run_battery(env: TaskEnv, policy: Any, segments: list[Segment]) -> list[dict[str, Any]]:
-    """Drive every env through its first episode; per-reference errors and paths."""
+def run_battery(
+    env: TaskEnv,
+    policy: Any,
+    segments: list[Segment],
+    frames_dir: Path | None = None,
+) -> list[dict[str, Any]]:
+    """Drive every env through its first episode; per-reference errors and paths.
+
+    With `frames_dir`, the first reference of each regime is rendered at a quarter and two thirds of the episode
+    when the backend can render (headless: MUJOCO_GL=egl).
+    """
+    frame_steps = (max(1, env.max_episode_length // 4), 2 * env.max_episode_length // 3)
     n = env.num_envs
     active = torch.ones(n, dtype=torch.bool)
     errors: list[list[float]] = [[] for _ in range(n)]
@@ -77,9 +92,14 @@ def run_battery(env: TaskEnv, policy: Any, segments: list[Segment]) -> list[dict
     obs = env.obs.clone()
     layout = env.provider.layout
     ix, iy = layout.d("pose", "x"), layout.d("pose", "y")
-    for _ in range(env.max_episode_length + 1):
+    first_of_regime: dict[str, int] = {}
+    for i, segment in enumerate(segments):
+        first_of_regime.setdefault(segment.regime, i)
+    for step in range(env.max_episode_length + 1):
         if not active.any():
             break
+        if frames_dir is not None and step in frame_steps:
+            _render(env, first_of_regime, active, frames_dir, step)
         pose_before = env.provider.derived["pose"].clone()
         obs, _, terminated, truncated, extras = env.step(policy(obs.float()))
         metrics = extras["metrics"]
@@ -103,6 +123,28 @@ def run_battery(env: TaskEnv, policy: Any, segments: list[Segment]) -> list[dict
             "path": paths[i], "reference": ref,
         })  # fmt: skip
     return results
+
+
+def _render(env: TaskEnv, envs: dict[str, int], active: torch.Tensor, out: Path, step: int) -> None:
+    import os
+
+    sims = getattr(env.provider, "sims", None)
+    # Without a display, GL must have been chosen before MuJoCo was imported (the CLI does it).
+    if sims is None or (
+        not os.environ.get("DISPLAY") and os.environ.get("MUJOCO_GL") not in ("egl", "osmesa")
+    ):
+        return
+    import matplotlib.image
+
+    out.mkdir(parents=True, exist_ok=True)
+    for regime, i in envs.items():
+        if not bool(active[i]) or sims[i] is None:
+            continue
+        try:
+            frame = sims[i].render(640, 400)
+        except Exception:  # rendering is best-effort: no GL context on this machine
+            return
+        matplotlib.image.imsave(out / f"{regime}_step{step:03d}.png", frame)
 
 
 def summarize(results: list[dict[str, Any]], regimes: tuple[str, ...]) -> dict[str, dict[str, float]]:
