@@ -121,3 +121,18 @@ def run_dir(spec: AbstractionSpec, runs_dir: str | Path = DEFAULT_RUNS_DIR) -> P
 def stage_dir(spec: AbstractionSpec, stage: str, key: str, runs_dir: str | Path = DEFAULT_RUNS_DIR) -> Path:
     """``<runs_dir>/<spec.name>/<stage>-<key>``."""
     return run_dir(spec, runs_dir) / f"{stage}-{key}"
+
+
+def regime_variants(spec: AbstractionSpec) -> dict[str, list[str]]:
+    """The generalist and one specialist per training regime, as `-o` overrides of `spec`.
+
+    A specialist is trained, and its checkpoint selected, on its regime alone.
+    """
+    mix = spec.training.domain_mix or {r: 1 / len(spec.training_regimes) for r in spec.training_regimes}
+    variants: dict[str, list[str]] = {"generalist": []}
+    for regime in mix:
+        variants[f"{regime}-only"] = [
+            f"training.domain_mix={{{regime}: 1.0}}",
+            f"selection.balance={{{regime}: 1.0}}",
+        ]
+    return variants

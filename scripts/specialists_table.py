@@ -18,6 +18,7 @@ from rich.table import Table
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.evaluate import evaluate_rollouts, one_step_errors
 from abstractor.dynamics.train import prepare, selected_checkpoint, train, train_dir
+from abstractor.runs import regime_variants
 from abstractor.spec import load_spec
 
 
@@ -30,11 +31,7 @@ def main() -> None:
     args = parser.parse_args()
     console = Console()
     base = load_spec(args.spec, args.profile, args.override)
-    mix = base.training.domain_mix or {r: 1 / len(base.training_regimes) for r in base.training_regimes}
-    variants = {"generalist": []} | {
-        f"{regime}-only": [f"training.domain_mix={{{regime}: 1.0}}", f"selection.balance={{{regime}: 1.0}}"]
-        for regime in mix
-    }
+    variants = regime_variants(base)
     rows = []
     for name, overrides in variants.items():
         spec = load_spec(args.spec, args.profile, [*args.override, *overrides])

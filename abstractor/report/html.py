@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import html
-import json
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +80,8 @@ def learning_curve(log_dir: Path, out: Path) -> Path | None:
     return path
 
 
-def _table(rows: list[dict[str, Any]], columns: list[str]) -> str:
+def table_html(rows: list[dict[str, Any]], columns: list[str]) -> str:
+    """An HTML table of `rows` (dicts) over `columns`."""
     head = "".join(f"<th>{html.escape(c)}</th>" for c in columns)
     body = "".join(
         "<tr>" + "".join(f"<td>{html.escape(_fmt(row.get(c, '')))}</td>" for c in columns) + "</tr>"
@@ -114,12 +114,3 @@ def write_report(out: Path, title: str, sections: list[tuple[str, str, list[Path
     path = out / "report.html"
     path.write_text(page)
     return path
-
-
-def table_html(rows: list[dict[str, Any]], columns: list[str]) -> str:
-    """An HTML table of `rows` (dicts) over `columns`."""
-    return _table(rows, columns)
-
-
-def dump_json(path: Path, data: Any) -> None:
-    path.write_text(json.dumps(data, indent=2))
