@@ -92,6 +92,8 @@ def report(resolved: AbstractionSpec, runs_dir: Path, checkpoint: Path | None) -
     from abstractor.report.plots import rollout_figure
 
     out = train_dir(resolved, runs_dir)
+    if checkpoint is None and resolved.model is not None:
+        selected_checkpoint(out)  # fails fast, before any collection, when nothing was trained
     prep = prepare(resolved, runs_dir, out if (out / "normalization.json").is_file() else None)
     path = checkpoint or selected_checkpoint(out)
     from abstractor.dynamics.checkpoint import load_model

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -93,7 +94,9 @@ def prepare(spec: AbstractionSpec, runs_dir: str | Path, out: Path | None = None
             projection, dataset, [i for ids in train_ids.values() for i in ids]
         )
         if norm_path is not None:
-            norm_path.write_text(normalization.to_json())
+            tmp = norm_path.with_name(norm_path.name + ".tmp")
+            tmp.write_text(normalization.to_json())
+            os.replace(tmp, norm_path)
     cache = EpisodeCache(dataset, projection)
     eval_regimes = tuple(r for r in spec.training_regimes if r in available and dataset.select("val", r))
     unscored = [r for r, w in spec.selection.balance.items() if w > 0 and r not in eval_regimes]
