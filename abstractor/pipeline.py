@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 
 from abstractor.data import collect
-from abstractor.dynamics.train import selected_checkpoint, train, train_dir
+from abstractor.dynamics.train import selected_checkpoint, train
 from abstractor.env.build import build_backend
-from abstractor.env.learn import learn, learn_dir
+from abstractor.env.learn import learn
 from abstractor.env.transfer import transfer
 from abstractor.report.html import learning_curve, table_html, transfer_figures, write_report
 from abstractor.spec import AbstractionSpec
@@ -120,6 +120,3 @@ def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy:
         json.dumps({"times": times, "transfer": data["summary"], "throughput": speed_rows}, indent=2)
     )
     return write_report(out, f"abstractor run: {spec.name}", sections)
-
-
-__all__ = ["build_report", "learn_dir", "run", "train_dir"]

@@ -95,10 +95,10 @@ def learn(
 
         learner.set_progress(progress)
     started = time.perf_counter()
-    steps_before = _env_steps(env)
+    steps_before = env.total_steps
     checkpoint = learner.learn(RslRlVecEnv(env), out / "learner")
     elapsed = time.perf_counter() - started
-    transitions = (_env_steps(env) - steps_before) * env.num_envs
+    transitions = (env.total_steps - steps_before) * env.num_envs
     exports = learner.export(checkpoint, out)
     throughput = {
         "policy_steps_per_s": transitions / elapsed,
@@ -111,7 +111,3 @@ def learn(
         json.dumps({"checkpoint": str(checkpoint), "exports": [str(p) for p in exports]})
     )
     return out
-
-
-def _env_steps(env: TaskEnv) -> int:
-    return int(getattr(env, "total_steps", 0))
