@@ -86,3 +86,26 @@ def test_task_env_vector_api_on_the_simulator(smoke_run: tuple[Path, str]) -> No
         assert terminated.dtype == bool and truncated.dtype == bool
         assert np.isfinite(obs).all()
     env.close()
+
+
+def test_bench_measures_streaming_recompute_env_and_backend(
+    smoke_run: tuple[Path, str], tmp_path: Path
+) -> None:
+    runs, _ = smoke_run
+    out = tmp_path / "bench.json"
+    args = ["bench", str(SPEC), "-p", "smoke", "--runs-dir", str(runs), "--batch", "4,16", "--context", "4,8",
+            "--envs", "8", "--seconds", "0", "--backend-seconds", "0.05", "--json", str(out)]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    bench = json.loads(out.read_text())
+    assert {(r["context"], r["batch"], r["mode"]) for r in bench["passes"]} == {
+        (c, b, m) for c in (4, 8) for b in (4, 16) for m in ("stream", "recompute")
+    }
+    assert all(r["passes_per_s"] > 0 and r["flops_per_pass"] > 0 for r in bench["passes"])
+    assert len(bench["streaming_speedup"]) == 4
+    assert bench["env"]["trained_weights"] and bench["env"]["streaming"]
+    assert bench["env"]["dynamics_steps_per_s"] == pytest.approx(5 * bench["env"]["transitions_per_s"])
+    assert set(bench["backend"]) == set(bench["nrd_over_backend"]) == {"flat", "soft", "bumpy"}
+    assert "NRD / backend" in result.output and "speed-up" in result.output
+    bad = CliRunner().invoke(app, ["bench", str(SPEC), "-p", "smoke", "--batch", "4,x"])
+    assert bad.exit_code == 2 and "--batch must be comma-separated integers" in bad.output

@@ -1,4 +1,10 @@
-"""Dynamics-model contract: predicts the normalized state residual at every position."""
+"""Dynamics-model contract: predicts the normalized state residual at every position.
+
+A model may also stream: advance thousands of sequences by one token per step from a cache instead of
+re-running the window (`DynamicsModel.streamer`). Streaming must be exact: the output of a step equals
+the output at that position of a full forward pass over every token the sequence has seen since its
+reset. Models that cannot stream are run by recomputing their window (`abstractor.dynamics.streaming`).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,36 @@ import abc
 
 import torch
 from pydantic import BaseModel
+
+
+class Streamer(abc.ABC):
+    """Per-sequence inference state of a model for `batch` sequences advanced in lockstep.
+
+    Attributes:
+        batch: Number of sequences.
+    """
+
+    batch: int
+
+    @abc.abstractmethod
+    def reset(self, ids: torch.Tensor, history: torch.Tensor) -> None:
+        """Restart sequences `ids` (shape (n,)) from `history` tokens; the next step's token follows them.
+
+        Args:
+            ids: Sequence indices. Shape: (n,).
+            history: Normalized tokens, oldest first; may be empty. Shape: (n, h, token_dim).
+        """
+
+    @abc.abstractmethod
+    def step(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Append one token to every sequence and predict there.
+
+        Args:
+            tokens: Normalized tokens. Shape: (batch, token_dim).
+
+        Returns:
+            Normalized residuals at the appended tokens. Shape: (batch, n_state).
+        """
 
 
 class DynamicsModel(torch.nn.Module, abc.ABC):
@@ -33,7 +69,26 @@ class DynamicsModel(torch.nn.Module, abc.ABC):
     @property
     @abc.abstractmethod
     def context_length(self) -> int:
-        """The number of past tokens a prediction may depend on."""
+        """The training window: the length of the token sequences the model is trained on."""
+
+    @property
+    def receptive_field(self) -> int | None:
+        """Tokens (the current one included) a prediction depends on; None when unbounded.
+
+        Recomputing over the last `receptive_field` tokens reproduces a full forward pass exactly.
+        """
+        return self.context_length
+
+    def with_context(self, context: int) -> DynamicsModel | None:
+        """A freshly initialized model of this architecture that attends to the last `context` tokens.
+
+        Used by `abstractor bench` to measure cost against context length; None when not meaningful.
+        """
+        return None
+
+    def streamer(self, batch: int) -> Streamer | None:
+        """An exact streaming state for `batch` sequences, or None when the model cannot stream."""
+        return None
 
     @abc.abstractmethod
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:

@@ -23,6 +23,7 @@ from abstractor.data.reader import Dataset
 from abstractor.dynamics.metrics import balanced_score, barely_moves, err_per_distance
 from abstractor.dynamics.projection import Normalization, Projection
 from abstractor.dynamics.sampler import EpisodeCache, make_tokens
+from abstractor.dynamics.streaming import Mode, make_streamer
 from abstractor.errors import UsageError
 from abstractor.spec import AbstractionSpec
 
@@ -78,6 +79,7 @@ def open_loop(
     code: Sequence[float],
     seed_len: int,
     steps: int,
+    mode: Mode = "auto",
 ) -> torch.Tensor:
     """Roll the model open-loop from recorded history, driven by recorded actions.
 
@@ -86,20 +88,25 @@ def open_loop(
         a: Recorded actions. Shape: like z with n_action.
         seed_len: Recorded states fed before predictions start.
         steps: Predicted steps.
+        mode: How the model is stepped (`abstractor.dynamics.streaming.make_streamer`); streaming and
+            recomputing the receptive field give the same rollout.
 
     Returns:
         Seed states followed by predictions. Shape: (E, seed_len + steps, n_state).
     """
     stats = {k: torch.from_numpy(v) for k, v in norm.arrays().items()}
-    window = model.context_length
     pred = z[:, : seed_len + steps].clone()
     c = torch.tensor(list(code), dtype=torch.float32)
     an = (a - stats["action_mean"]) / stats["action_std"]
+
+    def tokens(lo: int, hi: int) -> torch.Tensor:
+        zn = (pred[:, lo:hi] - stats["state_mean"]) / stats["state_std"]
+        return torch.cat([zn, an[:, lo:hi], c.expand(*zn.shape[:2], len(c))], dim=-1)
+
+    streamer = make_streamer(model, len(z), mode)
+    streamer.reset(torch.arange(len(z)), tokens(0, seed_len - 1))
     for t in range(seed_len - 1, seed_len - 1 + steps):
-        lo = max(0, t + 1 - window)
-        zn = (pred[:, lo : t + 1] - stats["state_mean"]) / stats["state_std"]
-        tokens = torch.cat([zn, an[:, lo : t + 1], c.expand(*zn.shape[:2], len(c))], dim=-1)
-        delta = model(tokens)[:, -1] * stats["delta_std"] + stats["delta_mean"]
+        delta = streamer.step(tokens(t, t + 1)[:, 0]) * stats["delta_std"] + stats["delta_mean"]
         pred[:, t + 1] = pred[:, t] + delta
     return pred
 

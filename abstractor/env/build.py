@@ -40,11 +40,14 @@ def build_task(
     segments: Sequence[Segment],
     num_envs: int,
     overrides: dict[str, object] | None = None,
+    device: torch.device | None = None,
 ) -> Task:
     """The spec's task plugin over `segments`."""
     if spec.task is None:
         raise UsageError(f"spec '{spec.name}' has no task section")
     info = reg.tasks.get(spec.task.plugin)
     params = info.params.model_validate({**spec.task.params, **(overrides or {})})
-    task: Task = info.obj(params, layout, list(segments), num_envs, spec.sample_dt, torch.device("cpu"))
+    task: Task = info.obj(
+        params, layout, list(segments), num_envs, spec.sample_dt, device or torch.device("cpu")
+    )
     return task

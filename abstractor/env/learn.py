@@ -12,13 +12,25 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import torch
+
 from abstractor import registry as reg
 from abstractor.contracts.learner import Learner
+from abstractor.contracts.model import DynamicsModel
 from abstractor.dynamics.checkpoint import load_model
-from abstractor.dynamics.train import TRAIN_SECTIONS, prepare, selected_checkpoint, train, train_dir
+from abstractor.dynamics.projection import Normalization
+from abstractor.dynamics.streaming import Mode
+from abstractor.dynamics.train import (
+    TRAIN_SECTIONS,
+    Prepared,
+    prepare,
+    selected_checkpoint,
+    train,
+    train_dir,
+)
 from abstractor.env.build import build_task, derived_plugins
 from abstractor.env.nrd_provider import NRDProvider
-from abstractor.env.references import segments_from_dataset
+from abstractor.env.references import Segment, segments_from_dataset
 from abstractor.env.task_env import RslRlVecEnv, TaskEnv
 from abstractor.errors import UsageError
 from abstractor.runs import COLLECTION_EXCLUDED, run_dir, stage_key
@@ -50,6 +62,29 @@ def history_length(spec: AbstractionSpec, model_context: int) -> int:
     return max(model_context, task_history) + 1
 
 
+def nrd_env(
+    spec: AbstractionSpec,
+    prep: Prepared,
+    model: DynamicsModel,
+    normalization: Normalization,
+    num_envs: int,
+    mode: Mode = "auto",
+    device: str | torch.device = "cpu",
+) -> tuple[TaskEnv, list[Segment]]:
+    """The spec's task over `num_envs` copies of the frozen `model`, and the training references."""
+    assert spec.task is not None and spec.learner is not None
+    derived = derived_plugins(spec, prep.projection)
+    history = history_length(spec, model.context_length)
+    segments = segments_from_dataset(
+        prep.dataset, prep.projection, derived, prep.regimes, spec.learner.references_per_regime,
+        reference_length(spec), history, seed=spec.training.seed,
+    )  # fmt: skip
+    provider = NRDProvider(model, prep.projection, normalization, derived, tuple(spec.regimes), num_envs,
+                           spec.sample_dt, context=spec.learner.nrd_context, device=device, mode=mode)  # fmt: skip
+    task = build_task(spec, provider.layout, segments, num_envs, device=provider.device)
+    return TaskEnv(task, provider), segments
+
+
 def learn(
     spec: AbstractionSpec, runs_dir: str | Path = "runs", say: Callable[[str], None] | None = None
 ) -> Path:
@@ -69,21 +104,12 @@ def learn(
         return out
     prep = prepare(spec, runs_dir, nrd)
     model, meta = load_model(selected_checkpoint(nrd), prep.meta)
-    derived = derived_plugins(spec, prep.projection)
-    regimes = tuple(spec.regimes)
-    history = history_length(spec, model.context_length)
-    segments = segments_from_dataset(
-        prep.dataset, prep.projection, derived, prep.regimes, spec.learner.references_per_regime,
-        reference_length(spec), history, seed=spec.training.seed,
-    )  # fmt: skip
+    env, segments = nrd_env(spec, prep, model, meta.normalization, spec.learner.num_envs)
     (out / "references.json").write_text(
         json.dumps([{"regime": s.regime, "source": s.source} for s in segments])
     )
+    task = env.task
     learner_section = spec.learner
-    provider = NRDProvider(model, prep.projection, meta.normalization, derived, regimes,
-                           learner_section.num_envs, spec.sample_dt, context=learner_section.nrd_context)  # fmt: skip
-    task = build_task(spec, provider.layout, segments, learner_section.num_envs)
-    env = TaskEnv(task, provider)
     info = reg.learners.get(learner_section.plugin)
     learner: Learner = info.obj(info.params.model_validate(learner_section.params))
     if say is not None and hasattr(learner, "set_progress"):

@@ -9,11 +9,15 @@ import torch
 from abstractor.contracts.derived import Derived
 from abstractor.contracts.model import DynamicsModel
 from abstractor.dynamics.projection import Normalization, Projection
+from abstractor.dynamics.streaming import Mode, make_streamer
 from abstractor.env.provider import Layout, Provider, WarmStart
 
 
 class NRDProvider(Provider):
-    """Streams each env's last `context` tokens through the frozen model; ẑ_{t+1} = ẑ_t + Δẑ_t.
+    """The frozen model as the dynamics of every env in one batch; ẑ_{t+1} = ẑ_t + Δẑ_t.
+
+    By default the model streams (one token per step from a KV cache, exact); a model that cannot
+    stream, or an explicit `context`, re-runs the last k tokens every step (the paper's procedure).
 
     Args:
         model: The frozen model.
@@ -23,7 +27,8 @@ class NRDProvider(Provider):
         regimes: Regime names; `WarmStart.regime` indexes them.
         num_envs: Batch size.
         dt: Seconds per model step.
-        context: Tokens fed per step (the paper's k=16); defaults to the model's context length.
+        context: Tokens recomputed per step (the paper's k=16); None streams when the model can.
+        mode: "auto", "stream" or "recompute" (see `abstractor.dynamics.streaming.make_streamer`).
     """
 
     def __init__(
@@ -37,23 +42,21 @@ class NRDProvider(Provider):
         dt: float,
         context: int | None = None,
         device: str | torch.device = "cpu",
+        mode: Mode = "auto",
     ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.num_envs = num_envs
-        self.k = min(context or model.context_length, model.context_length)
+        self.streamer = make_streamer(self.model, num_envs, mode, context)
         self.layout = Layout(projection.state_names, projection.action_names,
                              {name: plugin.outputs() for name, (plugin, _) in derived.items()}, regimes)  # fmt: skip
-        stats = {k: torch.from_numpy(v).to(self.device) for k, v in normalization.arrays().items()}
-        self.stats = stats
+        self.stats = {k: torch.from_numpy(v).to(self.device) for k, v in normalization.arrays().items()}
         self.codes = torch.tensor([projection.context_codes[r] for r in regimes], dtype=torch.float32,
                                   device=self.device).reshape(len(regimes), projection.n_context)  # fmt: skip
         self.plugins = dict(derived)
-        n, m = projection.n_state, projection.n_action
-        self.z_hist = torch.zeros(num_envs, self.k, n, device=self.device)
-        self.a_hist = torch.zeros(num_envs, self.k, m, device=self.device)
+        n = projection.n_state
         self.z = torch.zeros(num_envs, n, device=self.device)
         self.regime = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.failed = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
@@ -65,11 +68,24 @@ class NRDProvider(Provider):
             plugin.reset(self.derived[name].clone())
         self.dt = dt
 
+    def tokens(self, z: torch.Tensor, a: torch.Tensor, regime: torch.Tensor) -> torch.Tensor:
+        """Normalized tokens [z, a, c]. z: (..., n_state), a: (..., n_action), regime: leading dims of z[..., 0]."""
+        s = self.stats
+        code = self.codes[regime]
+        if z.dim() == 3:
+            code = code[:, None, :].expand(-1, z.shape[1], -1)
+        zn = (z - s["state_mean"]) / s["state_std"]
+        an = (a - s["action_mean"]) / s["action_std"]
+        return torch.cat([zn, an, code], dim=-1)
+
     def reset(self, env_ids: torch.Tensor, warm: WarmStart) -> None:
-        self.z_hist[env_ids] = warm.z[:, -self.k :].to(self.device, self.z_hist.dtype)
-        self.a_hist[env_ids] = warm.a[:, -self.k :].to(self.device, self.a_hist.dtype)
-        self.z[env_ids] = warm.z[:, -1].to(self.device, self.z.dtype)
-        self.regime[env_ids] = warm.regime.to(self.device)
+        env_ids = env_ids.to(self.device)
+        z = warm.z.to(self.device, self.z.dtype)
+        a = warm.a.to(self.device, self.z.dtype)
+        regime = warm.regime.to(self.device)
+        self.streamer.reset(env_ids, self.tokens(z[:, :-1], a[:, :-1], regime))
+        self.z[env_ids] = z[:, -1]
+        self.regime[env_ids] = regime
         self.failed[env_ids] = False
         for name, (plugin, _) in self.plugins.items():
             values = self.derived[name]
@@ -79,20 +95,12 @@ class NRDProvider(Provider):
     @torch.no_grad()
     def step(self, action: torch.Tensor) -> None:
         s = self.stats
-        self.a_hist[:, -1] = action
-        zn = (self.z_hist - s["state_mean"]) / s["state_std"]
-        an = (self.a_hist - s["action_mean"]) / s["action_std"]
-        code = self.codes[self.regime][:, None, :].expand(-1, self.k, -1)
-        delta = self.model(torch.cat([zn, an, code], dim=-1))[:, -1] * s["delta_std"] + s["delta_mean"]
-        z_next = self.z_hist[:, -1] + delta
+        out = self.streamer.step(self.tokens(self.z, action, self.regime)).to(self.z.dtype)
+        z_next = self.z + out * s["delta_std"] + s["delta_mean"]
         bad = ~torch.isfinite(z_next).all(dim=1)
         self.failed |= bad
-        z_next = torch.where(bad[:, None], self.z_hist[:, -1], z_next)
-        # Shift the history in place (rsl-rl steps under inference mode: buffers must not be replaced).
-        self.z_hist[:, :-1] = self.z_hist[:, 1:].clone()
-        self.a_hist[:, :-1] = self.a_hist[:, 1:].clone()
-        self.z_hist[:, -1] = z_next
-        self.z.copy_(z_next)
-        channels = torch.cat([z_next, action], dim=-1)
+        # In place: rsl-rl steps under inference mode, so buffers must not be replaced.
+        self.z.copy_(torch.where(bad[:, None], self.z, z_next))
+        channels = torch.cat([self.z, action], dim=-1)
         for name, (plugin, columns) in self.plugins.items():
             self.derived[name].copy_(plugin.step(channels[:, columns].to(self.derived[name].dtype)))

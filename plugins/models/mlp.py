@@ -47,6 +47,11 @@ class WindowMLP(DynamicsModel):
     def context_length(self) -> int:
         return self.params.history
 
+    def with_context(self, context: int) -> WindowMLP:
+        """Same widths over the last `context` tokens."""
+        params = WindowMLPParams.model_validate({**self.params.model_dump(), "history": context})
+        return WindowMLP(params, self.n_state, self.n_action, self.n_context)
+
     def num_parameters(self) -> int:
         """The number of trainable scalars."""
         return sum(p.numel() for p in self.parameters() if p.requires_grad)

@@ -5,6 +5,13 @@ MLP, the pre-LayerNorm block, and the model that stacks them between a token emb
 Linear → GELU → Linear head. The output at position t is the normalized residual Δz_t, which depends
 only on tokens 0..t. With `position: rope` the model sees only relative positions, so it also runs
 on sequences longer than `context`; with `position: learned` the sequence is at most `context` long.
+
+Streaming (`position: rope` with a `window`): each sequence keeps a per-layer cache of the keys and
+values of its last `window` tokens, and a step runs one token through the blocks. Rotary positions are
+absolute step counters computed in float64, so a cached key keeps the rotation of the position it was
+written at and attention sees only the relative lag, exactly as in a full banded forward pass over the
+whole sequence. Training on windows of `context` ≥ n_layer·(window − 1) + 1 tokens shows the model its
+full receptive field, so rollouts longer than the training window stay within what it was trained on.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from abstractor import registry as reg
-from abstractor.contracts.model import DynamicsModel
+from abstractor.contracts.model import DynamicsModel, Streamer
 
 
 class CausalTransformerParams(BaseModel):
@@ -60,11 +67,20 @@ class CausalTransformerParams(BaseModel):
         return self
 
 
-def rope_tables(length: int, head_dim: int, base: float, device: torch.device) -> tuple[torch.Tensor, ...]:
-    """Cosines and sines of the rotary angles pos · base^(-2i/head_dim). Shape: 2 × (length, head_dim/2)."""
-    inv_freq = base ** (-torch.arange(0, head_dim, 2, device=device, dtype=torch.float32) / head_dim)
-    angles = torch.outer(torch.arange(length, device=device, dtype=torch.float32), inv_freq)
-    return angles.cos(), angles.sin()
+def rope_tables(
+    length: int, head_dim: int, base: float, device: torch.device, start: int | torch.Tensor = 0
+) -> tuple[torch.Tensor, ...]:
+    """Cosines and sines of the rotary angles pos · base^(-2i/head_dim) for pos = start..start+length-1.
+
+    The angles are computed in float64, so large step counters keep full float32 accuracy.
+
+    Returns:
+        Shape: 2 × (length, head_dim/2), float32.
+    """
+    inv_freq = base ** (-torch.arange(0, head_dim, 2, device=device, dtype=torch.float64) / head_dim)
+    pos = torch.arange(length, device=device, dtype=torch.float64) + start
+    angles = torch.outer(pos, inv_freq)
+    return angles.cos().float(), angles.sin().float()
 
 
 def apply_rope(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
@@ -100,7 +116,11 @@ class SelfAttention(nn.Module):
         self.resid_dropout = nn.Dropout(p.dropout)
 
     def forward(
-        self, x: torch.Tensor, rope: tuple[torch.Tensor, ...] | None, mask: torch.Tensor | None
+        self,
+        x: torch.Tensor,
+        rope: tuple[torch.Tensor, ...] | None,
+        mask: torch.Tensor | None,
+        kv: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
     ) -> torch.Tensor:
         """Attend over the past.
 
@@ -108,6 +128,7 @@ class SelfAttention(nn.Module):
             x: Shape: (batch, time, n_embd).
             rope: Rotary (cos, sin) tables or None. Shape: 2 × (time, head_dim/2).
             mask: Banded boolean mask, or None for full causal attention. Shape: (time, time).
+            kv: When given, the rotated keys and the values are appended to it. Shape: 2 × (B, H, T, D).
 
         Returns:
             Shape: (batch, time, n_embd).
@@ -117,6 +138,8 @@ class SelfAttention(nn.Module):
         q, k, v = (t.view(batch, time, self.n_head, -1).transpose(1, 2) for t in (q, k, v))  # (B, H, T, D)
         if rope is not None:
             q, k = apply_rope(q, *rope), apply_rope(k, *rope)
+        if kv is not None:
+            kv.append((k, v))
         y = F.scaled_dot_product_attention(
             q,
             k,
@@ -153,9 +176,13 @@ class Block(nn.Module):
         self.mlp = MLP(p)
 
     def forward(
-        self, x: torch.Tensor, rope: tuple[torch.Tensor, ...] | None, mask: torch.Tensor | None
+        self,
+        x: torch.Tensor,
+        rope: tuple[torch.Tensor, ...] | None,
+        mask: torch.Tensor | None,
+        kv: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
     ) -> torch.Tensor:
-        x = x + self.attn(self.ln_attn(x), rope, mask)
+        x = x + self.attn(self.ln_attn(x), rope, mask, kv)
         return x + self.mlp(self.ln_mlp(x))
 
 
@@ -193,6 +220,33 @@ class CausalTransformer(DynamicsModel):
     def context_length(self) -> int:
         return self.params.context
 
+    @property
+    def receptive_field(self) -> int | None:
+        p = self.params
+        if p.position == "learned":
+            return p.context
+        if p.window is None:
+            return None
+        return p.n_layer * (p.window - 1) + 1
+
+    def with_context(self, context: int) -> CausalTransformer:
+        """Same blocks; rotary models get a `context`-token window, learned ones a `context` window."""
+        p = self.params
+        update: dict[str, int | None] = (
+            {"window": context, "context": max(p.context, context)}
+            if p.position == "rope"
+            else {"context": context, "window": None}
+        )
+        params = CausalTransformerParams.model_validate({**p.model_dump(), **update})
+        return CausalTransformer(params, self.n_state, self.n_action, self.n_context)
+
+    def streamer(self, batch: int) -> TransformerStreamer | None:
+        """A KV-cache streamer when positions are rotary and attention is banded, else None."""
+        p = self.params
+        if p.position != "rope" or p.window is None:
+            return None
+        return TransformerStreamer(self, batch)
+
     def num_parameters(self) -> int:
         """The number of trainable scalars."""
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
@@ -201,11 +255,18 @@ class CausalTransformer(DynamicsModel):
         """AdamW param groups: `weight_decay` on ≥2-D tensors, 0 on the rest (biases, LayerNorms)."""
         return parameter_groups(self, weight_decay)
 
-    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        tokens: torch.Tensor,
+        start: int | torch.Tensor = 0,
+        kv: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
+    ) -> torch.Tensor:
         """Predict Δz at every position.
 
         Args:
             tokens: Shape: (batch, time, token_dim); time ≤ context unless position is rope.
+            start: Rotary position of the first token (only relative positions matter to the output).
+            kv: When given, each block's rotated keys and values are appended to it (for streaming).
 
         Returns:
             Normalized residuals; position t depends on tokens 0..t only. Shape: (batch, time, n_state).
@@ -229,11 +290,91 @@ class CausalTransformer(DynamicsModel):
                 )
             x = x + self.pos(torch.arange(time, device=tokens.device))  # (time, n_embd) broadcast
         else:
-            rope = rope_tables(time, p.n_embd // p.n_head, p.rope_base, tokens.device)
+            rope = rope_tables(time, p.n_embd // p.n_head, p.rope_base, tokens.device, start)
         mask = (
             banded_mask(time, p.window, tokens.device) if p.window is not None and time > p.window else None
         )
         x = self.dropout(x)
         for block in self.blocks:
-            x = block(x, rope, mask)  # (batch, time, n_embd)
+            x = block(x, rope, mask, kv)  # (batch, time, n_embd)
         return self.head(self.ln_final(x))  # (batch, time, n_state)
+
+
+class TransformerStreamer(Streamer):
+    """Exact one-token-per-step inference for a rotary, banded `CausalTransformer`.
+
+    All sequences advance in lockstep under one step counter t (a device tensor, so a step never
+    synchronises with the host and can be captured in a CUDA graph); slot t mod window of each layer's
+    cache holds the rotated key and the value of position t. A sequence restarted at step t from h
+    history tokens owns positions t-h..t-1 (its prefix is run once through the full forward pass) and
+    attends to no slot older than its restart. Caches are kept in the model's device and dtype.
+
+    Args:
+        model: A model with `position: rope` and a `window`.
+        batch: Number of sequences.
+    """
+
+    def __init__(self, model: CausalTransformer, batch: int) -> None:
+        p = model.params
+        assert p.position == "rope" and p.window is not None
+        weight = model.embed.weight
+        device = weight.device
+        self.model, self.batch = model, batch
+        self.window, self.heads, self.head_dim = p.window, p.n_head, p.n_embd // p.n_head
+        self.receptive = model.receptive_field or 1
+        shape = (p.n_layer, batch, p.n_head, p.window, self.head_dim)
+        self.keys = torch.zeros(shape, device=device, dtype=weight.dtype)
+        self.values = torch.zeros_like(self.keys)
+        self.start = torch.zeros(batch, dtype=torch.long, device=device)
+        self.slots = torch.arange(p.window, device=device)
+        self.pos = torch.zeros((), dtype=torch.long, device=device)  # the step counter t
+        self.inv_freq = p.rope_base ** (
+            -torch.arange(0, self.head_dim, 2, device=device, dtype=torch.float64) / self.head_dim
+        )
+
+    @torch.no_grad()
+    def reset(self, ids: torch.Tensor, history: torch.Tensor) -> None:
+        ids = ids.to(self.start.device)
+        keep = min(history.shape[1], self.receptive - 1)
+        self.keys[:, ids] = 0.0
+        self.values[:, ids] = 0.0
+        self.start[ids] = self.pos - keep
+        if keep == 0 or len(ids) == 0:
+            return
+        kv: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self.model(history[:, -keep:].to(self.keys.dtype), start=self.pos - keep, kv=kv)
+        stored = min(keep, self.window - 1)
+        offsets = torch.arange(-stored, 0, device=ids.device)
+        slots = torch.remainder(self.pos + offsets, self.window)
+        for layer, (k, v) in enumerate(kv):  # (n, H, keep, D)
+            # Advanced indices (ids, slots) around a slice put their dims first: (n, stored, H, D).
+            self.keys[layer][ids[:, None], :, slots[None, :]] = k[:, :, -stored:].transpose(1, 2)
+            self.values[layer][ids[:, None], :, slots[None, :]] = v[:, :, -stored:].transpose(1, 2)
+
+    @torch.no_grad()
+    def step(self, tokens: torch.Tensor) -> torch.Tensor:
+        m, t = self.model, self.pos
+        batch, width = tokens.shape[0], m.params.n_embd
+        angles = t.to(torch.float64) * self.inv_freq  # (head_dim/2,)
+        cos, sin = angles.cos().to(self.keys.dtype), angles.sin().to(self.keys.dtype)
+        slot = torch.remainder(t, self.window).reshape(1)
+        held = t - torch.remainder(t - self.slots, self.window)  # position in each slot after this write
+        valid = held[None, :] >= self.start[:, None]  # (B, W)
+        bias = torch.zeros(valid.shape, dtype=self.keys.dtype, device=valid.device)
+        bias = bias.masked_fill_(~valid, float("-inf"))[:, None, None, :]  # (B, 1, 1, W)
+        scale = self.head_dim**-0.5
+        x = m.embed(tokens.to(self.keys.dtype))  # (B, n_embd)
+        blocks: list[Block] = list(m.blocks)  # type: ignore[arg-type]
+        for layer, block in enumerate(blocks):
+            qkv = block.attn.qkv(block.ln_attn(x)).view(batch, 3, self.heads, self.head_dim)
+            qk = apply_rope(qkv[:, :2], cos, sin)  # (B, 2, H, D): the query and key rotated together
+            keys, values = self.keys[layer], self.values[layer]  # (B, H, W, D)
+            keys.index_copy_(2, slot, qk[:, 1, :, None])
+            values.index_copy_(2, slot, qkv[:, 2, :, None])
+            # One query per head against the W cached keys (batched matmuls; no copies of the cache).
+            scores = qk[:, 0, :, None, :] @ keys.transpose(-1, -2) * scale + bias  # (B, H, 1, W)
+            y = scores.softmax(dim=-1) @ values  # (B, H, 1, D)
+            x = x + block.attn.proj(y.reshape(batch, width))
+            x = x + block.mlp(block.ln_mlp(x))
+        self.pos.add_(1)
+        return m.head(m.ln_final(x))  # (B, n_state)

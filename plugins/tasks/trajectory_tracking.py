@@ -419,14 +419,13 @@ class TrajectoryTracking(Task):
         self.position_error[ids] = 0.0
         self.yaw_error[ids] = 0.0
         self.velocity_error[ids] = 0.0
-        seg_list = seg.tolist()
         return WarmStart(
             z=self.ref_z[seg, :h],
             a=self.ref_a[seg, :h],
             regime=self.segment_regime[seg],
             derived={name: values[seg, h - 1] for name, values in self.ref_derived.items()},
             seed=self.segment_seed[seg],
-            commands=[self.commands[k] for k in seg_list] if self.commands else [],
+            commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
         )
 
     def process_action(self, raw: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,302 @@
+"""`abstractor bench`: NRD throughput against the high-fidelity backend, measured side by side.
+
+Everything is measured in one process, one after the other, so the ratios hold on a noisy machine:
+
+1. the machine's matmul peak (a 2048 x 2048 fp32 GEMM, best of several);
+2. model passes/s of the spec's model architecture over batch sizes and contexts, streaming (KV cache)
+   and recomputing the window every step (the NRD paper's procedure), with the FLOP/s achieved as a
+   fraction of that peak — fresh weights, since the cost does not depend on them;
+3. the NRD environment: the spec's task over `envs` copies of the trained model (or fresh weights when
+   none is trained yet), task observations, rewards, derived outputs and resets included, in dynamics
+   steps/s (env transitions x action repeat, the paper's measure);
+4. the backend's single-process steps/s and real-time factor per regime, driven by the spec's
+   excitation, and the NRD-to-backend ratio per regime.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from abstractor import registry as reg
+from abstractor.contracts.model import DynamicsModel, Streamer
+from abstractor.dynamics.checkpoint import build_model, load_model
+from abstractor.dynamics.streaming import make_streamer
+from abstractor.env.build import build_backend
+from abstractor.errors import UsageError
+from abstractor.spec import AbstractionSpec
+
+Say = Callable[[str], None]
+
+
+def _quiet(_: str) -> None:
+    pass
+
+
+def matmul_peak(device: torch.device, dtype: torch.dtype = torch.float32, size: int = 2048) -> float:
+    """The best FLOP/s of a square GEMM over a few repeats."""
+    a = torch.randn(size, size, device=device, dtype=dtype)
+    b = torch.randn(size, size, device=device, dtype=dtype)
+    best = float("inf")
+    for _ in range(3):
+        a @ b
+    for _ in range(5):
+        _sync(device)
+        start = time.perf_counter()
+        for _ in range(4):
+            a @ b
+        _sync(device)
+        best = min(best, (time.perf_counter() - start) / 4)
+    return 2 * size**3 / best
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def time_per_step(step: Callable[[], Any], device: torch.device, seconds: float, min_steps: int = 2) -> float:
+    """Seconds per call of `step`, after one untimed call, over at least `seconds` and `min_steps`."""
+    step()
+    _sync(device)
+    calls, start = 0, time.perf_counter()
+    while calls < min_steps or time.perf_counter() - start < seconds:
+        step()
+        calls += 1
+        if calls % 8 == 0:
+            _sync(device)
+    _sync(device)
+    return (time.perf_counter() - start) / calls
+
+
+def step_flops(streamer: Streamer, token: torch.Tensor) -> int:
+    """Matmul FLOPs of one step (counted by torch's FLOP counter)."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        streamer.step(token)
+    return int(counter.get_total_flops())
+
+
+def model_passes(
+    model: DynamicsModel,
+    batches: Sequence[int],
+    contexts: Sequence[int],
+    seconds: float,
+    device: torch.device,
+    dtype: torch.dtype,
+    peak: float,
+    say: Say = _quiet,
+    cuda_graph: bool = False,
+) -> list[dict[str, Any]]:
+    """Passes/s of `model`'s architecture at each batch size and context, streaming and recomputing."""
+    rows = []
+    for context in contexts:
+        variant = model.with_context(context)
+        if variant is None:
+            raise UsageError(f"model {type(model).__name__} cannot be benchmarked at other contexts")
+        variant = variant.to(device, dtype).eval()
+        for batch in batches:
+            generator = torch.Generator(device="cpu").manual_seed(0)
+            history = torch.randn(batch, context, variant.token_dim, generator=generator).to(device, dtype)
+            token = torch.randn(batch, variant.token_dim, generator=generator).to(device, dtype)
+            ids = torch.arange(batch, device=device)
+            for mode in ("stream", "recompute"):
+                if mode == "stream" and variant.streamer(1) is None:
+                    continue
+                k = context if mode == "recompute" else None
+                streamer = make_streamer(variant, batch, mode, k, cuda_graph=cuda_graph and mode == "stream")
+                with torch.inference_mode():
+                    streamer.reset(ids, history)
+                    flops = step_flops(streamer, token)
+                    per_step = time_per_step(partial(streamer.step, token), device, seconds)
+                row = {
+                    "context": context,
+                    "batch": batch,
+                    "mode": mode,
+                    "ms_per_step": per_step * 1e3,
+                    "passes_per_s": batch / per_step,
+                    "flops_per_pass": flops / batch,
+                    "achieved_flops": flops / per_step,
+                    "fraction_of_peak": flops / per_step / peak,
+                }
+                rows.append(row)
+                say(f"  context {context:>4}, batch {batch:>5}, {mode:<9}: {row['passes_per_s']:>10.0f} passes/s "
+                    f"({row['ms_per_step']:.1f} ms/step, {100 * row['fraction_of_peak']:.1f} % of peak)")  # fmt: skip
+    return rows
+
+
+def speedups(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Streaming over recompute at each (context, batch)."""
+    by_key = {(r["context"], r["batch"], r["mode"]): r for r in rows}
+    out = []
+    for (context, batch, mode), row in by_key.items():
+        other = by_key.get((context, batch, "recompute"))
+        if mode == "stream" and other is not None:
+            out.append({"context": context, "batch": batch,
+                        "speedup": row["passes_per_s"] / other["passes_per_s"]})  # fmt: skip
+    return out
+
+
+def nrd_environment(
+    spec: AbstractionSpec,
+    runs_dir: str | Path,
+    envs: int,
+    seconds: float,
+    device: torch.device,
+    mode: str = "auto",
+    say: Say = _quiet,
+) -> dict[str, Any]:
+    """Dynamics steps/s of the spec's task inside `envs` copies of its NRD (trained if available)."""
+    from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
+    from abstractor.env.learn import nrd_env
+
+    if spec.task is None or spec.learner is None or spec.model is None:
+        raise UsageError(f"spec '{spec.name}' needs model, task and learner sections to bench its NRD env")
+    nrd = train_dir(spec, runs_dir)
+    trained = (nrd / "selection.json").is_file()
+    prep = prepare(spec, runs_dir, nrd if trained else None)
+    if trained:
+        model, meta = load_model(selected_checkpoint(nrd), prep.meta)
+        normalization = meta.normalization
+    else:
+        say("  (no trained NRD for this spec yet: fresh weights; the cost per step is the same)")
+        torch.manual_seed(spec.training.seed)
+        model = build_model(spec.model.plugin, dict(spec.model.params), prep.projection)
+        normalization = prep.normalization
+    env, _ = nrd_env(spec, prep, model, normalization, envs, mode=mode, device=device)  # type: ignore[arg-type]
+    generator = torch.Generator(device="cpu").manual_seed(0)
+    actions = torch.rand(16, envs, env.num_actions, generator=generator).mul_(2).sub_(1).to(device)
+    calls = [0]
+
+    def step() -> None:
+        env.step(actions[calls[0] % len(actions)])
+        calls[0] += 1
+
+    with torch.inference_mode():
+        per_step = time_per_step(step, device, seconds, min_steps=3)
+    repeat = env.task.action_repeat
+    result = {
+        "num_envs": envs,
+        "trained_weights": trained,
+        "streaming": type(env.provider.streamer).__name__ != "RecomputeStreamer",  # type: ignore[attr-defined]
+        "action_repeat": repeat,
+        "transitions_per_s": envs / per_step,
+        "dynamics_steps_per_s": envs * repeat / per_step,
+    }
+    say(f"  NRD env, {envs} envs: {result['transitions_per_s']:.0f} transitions/s = "
+        f"{result['dynamics_steps_per_s']:.0f} dynamics steps/s (action repeat {repeat})")  # fmt: skip
+    return result
+
+
+def backend_steps(spec: AbstractionSpec, seconds: float, say: Say = _quiet) -> dict[str, dict[str, float]]:
+    """Single-process steps/s and real-time factor of the backend per regime, driven by the excitation.
+
+    The stepping loop alone is timed, after one simulated second of untimed warm-up.
+    """
+    if spec.collection is None:
+        raise UsageError(f"spec '{spec.name}' has no collection section (the excitation drives the backend)")
+    backend = build_backend(spec)
+    commands = backend.catalog().of_kind("command")
+    section = spec.collection.excitation
+    info = reg.excitations.get(section.plugin)
+    out = {}
+    for name, regime in spec.regimes.items():
+        sim = backend.make(backend.regime_params.model_validate(regime.backend), 0, spec.sample_dt)
+        sim.reset()
+        params = info.params.model_validate({**section.params, **regime.excitation})
+        maneuver = info.obj(params).episode(np.random.default_rng(0), commands, spec.sample_dt)
+        warmup = round(1.0 / spec.sample_dt)
+        for command in maneuver.commands[:warmup]:
+            sim.step(command)
+        timed = maneuver.commands[warmup : warmup + max(1, round(seconds / spec.sample_dt))]
+        start = time.perf_counter()
+        for command in timed:
+            sim.step(command)
+        rate = len(timed) / (time.perf_counter() - start)
+        sim.close()
+        out[name] = {"steps_per_s": rate, "real_time_factor": rate * spec.sample_dt}
+        say(f"  backend {name}: {rate:.0f} steps/s ({rate * spec.sample_dt:.1f}x real time)")
+    return out
+
+
+def bench(
+    spec: AbstractionSpec,
+    runs_dir: str | Path = "runs",
+    batches: Sequence[int] = (256, 1024, 4096),
+    contexts: Sequence[int] = (16, 128),
+    envs: int = 4096,
+    seconds: float = 1.0,
+    backend_seconds: float = 5.0,
+    device: str = "cpu",
+    dtype: str = "float32",
+    say: Say = _quiet,
+    env_bench: bool = True,
+    backend_bench: bool = True,
+    cuda_graph: bool = False,
+) -> dict[str, Any]:
+    """Run every measurement (the env and backend parts can be skipped); see the module docstring."""
+    if spec.model is None:
+        raise UsageError(f"spec '{spec.name}' has no model section to benchmark")
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise UsageError("--device cuda was asked for, but torch sees no CUDA device")
+    torch_dtype = {"float32": torch.float32, "bfloat16": torch.bfloat16}[dtype]
+    say("matmul peak ...")
+    peak = matmul_peak(dev, torch_dtype)
+    say(f"  {peak / 1e9:.0f} GFLOP/s ({dtype} 2048 x 2048 GEMM, {torch.get_num_threads()} threads)")
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        model = build_model(spec.model.plugin, dict(spec.model.params), _dummy_projection(spec))
+    say("model passes (fresh weights) ...")
+    rows = model_passes(model, batches, contexts, seconds, dev, torch_dtype, peak, say, cuda_graph)
+    env: dict[str, Any] | None = None
+    if env_bench:
+        say("NRD environment ...")
+        env = nrd_environment(spec, runs_dir, envs, seconds * 3, dev, say=say)
+    backend: dict[str, dict[str, float]] = {}
+    if backend_bench:
+        say("backend ...")
+        backend = backend_steps(spec, backend_seconds, say)
+    ratios = (
+        {name: env["dynamics_steps_per_s"] / b["steps_per_s"] for name, b in backend.items()} if env else {}
+    )
+    return {
+        "spec": spec.name,
+        "device": _device_name(dev),
+        "dtype": dtype,
+        "threads": torch.get_num_threads(),
+        "matmul_peak_flops": peak,
+        "model": {
+            "plugin": spec.model.plugin,
+            "params": dict(spec.model.params),
+            "parameters": sum(p.numel() for p in model.parameters()),
+        },
+        "passes": rows,
+        "streaming_speedup": speedups(rows),
+        "env": env,
+        "backend": backend,
+        "nrd_over_backend": ratios,
+    }
+
+
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    import platform
+
+    return f"cpu ({platform.processor() or platform.machine()})"
+
+
+def _dummy_projection(spec: AbstractionSpec) -> Any:
+    """Only the dimensions of the model's tokens matter for a throughput model."""
+    from types import SimpleNamespace
+
+    n_context = sum(len(v.values) if v.encoding == "one_hot" else 1 for v in spec.context.values())
+    return SimpleNamespace(n_state=len(spec.state), n_action=len(spec.action), n_context=n_context)
