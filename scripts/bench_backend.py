@@ -12,38 +12,14 @@ import argparse
 import tempfile
 import time
 
-import numpy as np
-
-from abstractor import registry as reg
+from abstractor.bench import backend_steps
 from abstractor.data.collect import collect
 from abstractor.spec import load_spec
 
 
 def steps_per_second(spec_path: str, seconds: float) -> list[tuple[str, float, float]]:
-    spec = load_spec(spec_path)
-    info = reg.backends.get(spec.backend.plugin)
-    backend = info.obj(info.params.model_validate(spec.backend.params))
-    commands = backend.catalog().of_kind("command")
-    assert spec.collection is not None
-    section = spec.collection.excitation
-    excitation_info = reg.excitations.get(section.plugin)
-    rows = []
-    for name, regime in spec.regimes.items():
-        sim = backend.make(backend.regime_params.model_validate(regime.backend), 0, spec.sample_dt)
-        sim.reset()
-        params = excitation_info.params.model_validate({**section.params, **regime.excitation})
-        maneuver = excitation_info.obj(params).episode(np.random.default_rng(0), commands, spec.sample_dt)
-        warmup = round(1.0 / spec.sample_dt)
-        for command in maneuver.commands[:warmup]:
-            sim.step(command)
-        timed = maneuver.commands[warmup : warmup + round(seconds / spec.sample_dt)]
-        start = time.perf_counter()
-        for command in timed:
-            sim.step(command)
-        wall = time.perf_counter() - start
-        rate = len(timed) / wall
-        rows.append((name, rate, rate * spec.sample_dt))
-    return rows
+    rates = backend_steps(load_spec(spec_path), seconds)
+    return [(name, r["steps_per_s"], r["real_time_factor"]) for name, r in rates.items()]
 
 
 def collection_speedup(spec_path: str, episodes: int) -> tuple[float, float]:

@@ -86,7 +86,7 @@ learner:
   # k = 16 tokens every step, in `paper`).
   num_envs: 128
   references_per_regime: 20
-  params: {iterations: 150, num_steps_per_env: 64, num_mini_batches: 4}
+  params: {iterations: 300, num_steps_per_env: 64, num_mini_batches: 4}
 transfer:
   references_per_regime: 20
 search:

@@ -143,3 +143,33 @@ def test_nrd_provider_streams_and_recomputes_the_same_dynamics() -> None:
     assert type(NRDProvider(model, projection, norm, {}, ("flat",), 1, 0.01).streamer) is TransformerStreamer
     torch.testing.assert_close(paths[0], paths[1], atol=1e-5, rtol=0)
     assert paths[0].std() > 0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@torch.no_grad()
+def test_cuda_graph_replay_equals_eager_streaming() -> None:
+    model = small().cuda()
+    tokens = torch.randn(3, 40, model.token_dim, device="cuda")
+    graphed = make_streamer(model, 3, cuda_graph=True)
+    eager = make_streamer(model, 3)
+    for s in (graphed, eager):
+        s.reset(torch.arange(3, device="cuda"), tokens[:, :5])
+    for t in range(5, 40):
+        torch.testing.assert_close(
+            graphed.step(tokens[:, t]).clone(), eager.step(tokens[:, t]), atol=1e-5, rtol=0
+        )
+
+
+@torch.no_grad()
+def test_the_graph_safe_step_indexes_the_cache_from_the_device_counter_identically() -> None:
+    model = small(window=5)
+    tokens = torch.randn(2, 50, model.token_dim, generator=torch.Generator().manual_seed(6))
+    outs = []
+    for graph_safe in (False, True):
+        streamer = make_streamer(model, 2)
+        assert isinstance(streamer, TransformerStreamer) and streamer.ring == 16
+        streamer.graph_safe = graph_safe
+        streamer.reset(torch.arange(2), tokens[:, :3])
+        outs.append(torch.stack([streamer.step(tokens[:, t]) for t in range(3, 50)], dim=1))
+    torch.testing.assert_close(outs[0], outs[1], atol=1e-6, rtol=0)
+    torch.testing.assert_close(outs[0], model(tokens)[:, 3:], atol=1e-5, rtol=0)

@@ -104,6 +104,8 @@ class CudaGraphStreamer(Streamer):
 
     def __init__(self, inner: Streamer, token_dim: int, device: torch.device) -> None:
         self.inner, self.batch = inner, inner.batch
+        if hasattr(inner, "graph_safe"):
+            inner.graph_safe = True  # index its cache from the device step counter
         self.tokens = torch.zeros(inner.batch, token_dim, device=device)
         ids = torch.arange(inner.batch, device=device)
         side = torch.cuda.Stream(device)

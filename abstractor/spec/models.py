@@ -72,7 +72,9 @@ class LearnerSection(PluginSection):
 
     num_envs: PositiveInt = Field(default=256, description="Parallel environments inside the frozen NRD.")
     nrd_context: PositiveInt | None = Field(
-        default=None, description="Tokens fed to the NRD per step (the paper's k=16); default: its context."
+        default=None,
+        description="Recompute the last k tokens every step (the paper's k=16); None: stream from the "
+        "model's KV cache when it can, else recompute its receptive field.",
     )
     references_per_regime: PositiveInt = Field(
         default=20, description="Training references cut from held-out recordings of each training regime."

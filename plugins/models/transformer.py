@@ -309,6 +309,11 @@ class TransformerStreamer(Streamer):
     history tokens owns positions t-h..t-1 (its prefix is run once through the full forward pass) and
     attends to no slot older than its restart. Caches are kept in the model's device and dtype.
 
+    The ring holds `window` rounded up to a multiple of 16 slots, the slots beyond the window masked:
+    rows of 16 keep the softmax and the small batched matmuls on the CPU's vector path (AVX-512).
+    With `graph_safe` the slot is indexed from the device counter (for CUDA-graph capture); otherwise
+    from a host copy of it, which is cheaper on the CPU.
+
     Args:
         model: A model with `position: rope` and a `window`.
         batch: Number of sequences.
@@ -322,12 +327,18 @@ class TransformerStreamer(Streamer):
         self.model, self.batch = model, batch
         self.window, self.heads, self.head_dim = p.window, p.n_head, p.n_embd // p.n_head
         self.receptive = model.receptive_field or 1
-        shape = (p.n_layer, batch, p.n_head, p.window, self.head_dim)
+        self.ring = -(-p.window // 16) * 16
+        shape = (p.n_layer, batch, p.n_head, self.ring, self.head_dim)
         self.keys = torch.zeros(shape, device=device, dtype=weight.dtype)
         self.values = torch.zeros_like(self.keys)
         self.start = torch.zeros(batch, dtype=torch.long, device=device)
-        self.slots = torch.arange(p.window, device=device)
+        self.slots = torch.arange(self.ring, device=device)
         self.pos = torch.zeros((), dtype=torch.long, device=device)  # the step counter t
+        self.t = 0  # its host copy
+        self.graph_safe = False
+        # Per-row factor of the rotated q/k weights: 1/sqrt(D) on the query rows, 1 on the key rows.
+        self.qk_scale = torch.tensor([self.head_dim**-0.5, 1.0], device=device, dtype=weight.dtype)
+        self.qk_scale = self.qk_scale.view(2, 1, 1, 1)
         self.inv_freq = p.rope_base ** (
             -torch.arange(0, self.head_dim, 2, device=device, dtype=torch.float64) / self.head_dim
         )
@@ -345,7 +356,7 @@ class TransformerStreamer(Streamer):
         self.model(history[:, -keep:].to(self.keys.dtype), start=self.pos - keep, kv=kv)
         stored = min(keep, self.window - 1)
         offsets = torch.arange(-stored, 0, device=ids.device)
-        slots = torch.remainder(self.pos + offsets, self.window)
+        slots = torch.remainder(self.pos + offsets, self.ring)
         for layer, (k, v) in enumerate(kv):  # (n, H, keep, D)
             # Advanced indices (ids, slots) around a slice put their dims first: (n, stored, H, D).
             self.keys[layer][ids[:, None], :, slots[None, :]] = k[:, :, -stored:].transpose(1, 2)
@@ -357,24 +368,51 @@ class TransformerStreamer(Streamer):
         batch, width = tokens.shape[0], m.params.n_embd
         angles = t.to(torch.float64) * self.inv_freq  # (head_dim/2,)
         cos, sin = angles.cos().to(self.keys.dtype), angles.sin().to(self.keys.dtype)
-        slot = torch.remainder(t, self.window).reshape(1)
-        held = t - torch.remainder(t - self.slots, self.window)  # position in each slot after this write
-        valid = held[None, :] >= self.start[:, None]  # (B, W)
+        slot = torch.remainder(t, self.ring).reshape(1)
+        held = t - torch.remainder(t - self.slots, self.ring)  # position in each slot after this write
+        valid = (held[None, :] >= self.start[:, None]) & (held > t - self.window)[None, :]  # (B, ring)
         bias = torch.zeros(valid.shape, dtype=self.keys.dtype, device=valid.device)
-        bias = bias.masked_fill_(~valid, float("-inf"))[:, None, None, :]  # (B, 1, 1, W)
-        scale = self.head_dim**-0.5
+        bias = bias.masked_fill_(~valid, float("-inf"))[:, None, None, :]  # (B, 1, 1, ring)
         x = m.embed(tokens.to(self.keys.dtype))  # (B, n_embd)
         blocks: list[Block] = list(m.blocks)  # type: ignore[arg-type]
         for layer, block in enumerate(blocks):
-            qkv = block.attn.qkv(block.ln_attn(x)).view(batch, 3, self.heads, self.head_dim)
-            qk = apply_rope(qkv[:, :2], cos, sin)  # (B, 2, H, D): the query and key rotated together
-            keys, values = self.keys[layer], self.values[layer]  # (B, H, W, D)
-            keys.index_copy_(2, slot, qk[:, 1, :, None])
-            values.index_copy_(2, slot, qkv[:, 2, :, None])
-            # One query per head against the W cached keys (batched matmuls; no copies of the cache).
-            scores = qk[:, 0, :, None, :] @ keys.transpose(-1, -2) * scale + bias  # (B, H, 1, W)
+            # The rotation of position t and the 1/sqrt(D) scale go into the q/k rows of the weight
+            # (a few thousand numbers) instead of into 2·B·n_embd activations.
+            weight, bias_qkv = self._rotated_qkv(block.attn.qkv, cos, sin)
+            qkv = F.linear(block.ln_attn(x), weight, bias_qkv).view(batch, 3, self.heads, self.head_dim)
+            keys, values = self.keys[layer], self.values[layer]  # (B, H, ring, D)
+            if self.graph_safe:
+                keys.index_copy_(2, slot, qkv[:, 1, :, None])
+                values.index_copy_(2, slot, qkv[:, 2, :, None])
+            else:
+                keys[:, :, self.t % self.ring] = qkv[:, 1]
+                values[:, :, self.t % self.ring] = qkv[:, 2]
+            # One query per head against the cached keys (batched matmuls; no copies of the cache).
+            scores = torch.matmul(qkv[:, 0, :, None, :], keys.transpose(-1, -2)) + bias  # (B, H, 1, ring)
             y = scores.softmax(dim=-1) @ values  # (B, H, 1, D)
-            x = x + block.attn.proj(y.reshape(batch, width))
-            x = x + block.mlp(block.ln_mlp(x))
+            x = _linear_residual(x, y.reshape(batch, width), block.attn.proj)
+            x = _linear_residual(x, F.gelu(block.mlp.up(block.ln_mlp(x))), block.mlp.down)
         self.pos.add_(1)
+        self.t += 1
         return m.head(m.ln_final(x))  # (B, n_state)
+
+    def _rotated_qkv(
+        self, qkv: nn.Linear, cos: torch.Tensor, sin: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The qkv projection with the query rows rotated and scaled, the key rows rotated."""
+        width = qkv.in_features
+        rows = qkv.weight[: 2 * width].view(2, self.heads, self.head_dim, width)
+        rotated = apply_rope(rows.transpose(-1, -2), cos, sin).transpose(-1, -2)  # (2, H, D, width)
+        rotated = rotated * self.qk_scale
+        weight = torch.cat([rotated.reshape(2 * width, width), qkv.weight[2 * width :]])
+        if qkv.bias is None:
+            return weight, None
+        b = apply_rope(qkv.bias[: 2 * width].view(2, self.heads, self.head_dim), cos, sin)
+        b = b * self.qk_scale[..., 0]
+        return weight, torch.cat([b.reshape(-1), qkv.bias[2 * width :]])
+
+
+def _linear_residual(x: torch.Tensor, h: torch.Tensor, linear: nn.Linear) -> torch.Tensor:
+    """x + linear(h) as one GEMM with accumulation."""
+    out = torch.addmm(x, h, linear.weight.t())
+    return out if linear.bias is None else out + linear.bias
