@@ -304,7 +304,7 @@ class TransformerStreamer(Streamer):
     """Exact one-token-per-step inference for a rotary, banded `CausalTransformer`.
 
     All sequences advance in lockstep under one step counter t (a device tensor, so a step never
-    synchronises with the host and can be captured in a CUDA graph); slot t mod window of each layer's
+    synchronises with the host and can be captured in a CUDA graph); slot t mod ring of each layer's
     cache holds the rotated key and the value of position t. A sequence restarted at step t from h
     history tokens owns positions t-h..t-1 (its prefix is run once through the full forward pass) and
     attends to no slot older than its restart. Caches are kept in the model's device and dtype.

@@ -1,0 +1,3 @@
+"""Built-in shield plugins (importing this registers them)."""
+
+from plugins.shields import fk_clearance  # noqa: F401
