@@ -1,3 +1,3 @@
 """Built-in plugins. Importing this package registers them (it is this distribution's entry point)."""
 
-from plugins import derived, excitation, learners, models, shields, tasks, vehicle  # noqa: F401
+from plugins import derived, excitation, learners, models, shields, tasks, tracked, vehicle  # noqa: F401

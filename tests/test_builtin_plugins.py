@@ -6,6 +6,7 @@ from typing import Any
 
 from abstractor import registry as reg
 from abstractor.testing import contract_for
+from plugins.tracked.backend import COMMANDS as TRACKED_COMMANDS
 from tests.plugins.test_vehicle_maneuvers import DRIVER
 
 BUILTINS = [info for kind in reg.KINDS for info in reg.registry(kind) if info.origin == "built-in"]
@@ -14,6 +15,9 @@ BUILTINS = [info for kind in reg.KINDS for info in reg.registry(kind) if info.or
 CONTRACT_SETTINGS: dict[str, dict[str, Any]] = {
     "vehicle_maneuvers": {"commands": DRIVER},
     "mujoco.vehicle": {"params": {"settle_s": 0.2}, "steps": 10},
+    "mujoco.tracked": {"params": {"settle_s": 0.2}, "steps": 10},
+    "tracked_maneuvers": {"commands": TRACKED_COMMANDS},
+    "arm_targets": {"commands": TRACKED_COMMANDS},
 }
 
 for _info in BUILTINS:

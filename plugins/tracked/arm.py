@@ -111,7 +111,9 @@ def arm_bodies(fixed_q: np.ndarray | None = None, collide: bool = True, indent: 
                 )
             index += 1
         inertia = _inertia(link.mass, link.box_half)
-        lines.append(f'{pad}  <inertial pos="{_fmt(link.box_center)}" mass="{link.mass}" diaginertia="{_fmt(inertia)}"/>')
+        lines.append(
+            f'{pad}  <inertial pos="{_fmt(link.box_center)}" mass="{link.mass}" diaginertia="{_fmt(inertia)}"/>'
+        )
         contact = 'contype="2" conaffinity="1"' if collide else 'contype="0" conaffinity="0"'
         lines.append(
             f'{pad}  <geom name="{link.name}_box" type="box" pos="{_fmt(link.box_center)}" size="{_fmt(link.box_half)}" '
