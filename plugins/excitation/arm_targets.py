@@ -5,6 +5,12 @@ limits (the command bounds of the catalog) shrunk by `margin`, and q_cmd moves t
 `max_step` per joint and sample; a new goal is drawn every `retarget_s` (jittered). The driver
 commands, when the catalog has them, are zero with the brake fully on; any other command signal is
 held at 0 (clipped to its bounds).
+
+The margin keeps the PD-driven joints off their limits, where the backend ends the episode: the
+joints lag the moving target and overshoot it when it stops, and the shoulder sags below it under the
+arm's weight. In `mujoco.tracked`'s reach mode the joints went at most 0.033 rad past the goal range
+over 300 seeded 4 s episodes, so the default 0.15 rad leaves ample room; episodes then end at the first
+contact (hull or ground, about 2 s on average) or run their full length, not at a joint limit.
 """
 
 from __future__ import annotations
@@ -40,7 +46,9 @@ class ArmTargetsParams(BaseModel):
         default=(0.05, 0.04, 0.04, 0.04), description="Largest target change per sample (rad), one per joint."
     )
     margin: float = Field(
-        default=0.05, ge=0, description="Goals keep this far inside the joint limits (rad)."
+        default=0.15,
+        ge=0,
+        description="Goals keep this far inside the joint limits (rad): room for the PD's overshoot and sag.",
     )
     retarget_s: float = Field(default=1.0, gt=0, description="Mean seconds between two goals.")
     retarget_jitter: float = Field(

@@ -1,39 +1,59 @@
 """The `fk_box_clearance` shield: the NRD paper's FK box-SDF clearance check of the tracked vehicle's arm.
 
 Forward kinematics (`plugins.derived.arm_fk.ArmKinematics`) places the 7 collision links of
-`plugins.tracked.arm.LINKS`, each an axis-aligned box in its link frame, sampled at its 8 corners and
-its centre (63 points). With the box signed distance
+`plugins.tracked.arm.LINKS`, each an axis-aligned box in its link frame. Each box is sampled at its 8
+corners, its centre and along its edges: an edge of length ℓ gets ⌈ℓ / edge_spacing⌉ − 1 evenly spaced
+interior samples, so neighbouring samples along any edge are at most `edge_spacing` (default 0.1 m)
+apart (191 points in all with the defaults; the paper samples corners and centres only). With the box
+signed distance
 
     d(x; c, h) = ‖max(|x − c| − h, 0)‖₂ + min(maxᵢ(|xᵢ − cᵢ| − hᵢ), 0)
 
 (negative inside, the Euclidean distance outside), the clearance of a configuration is
 
     κ = min(κ_ground, κ_vehicle, κ_self),
-    κ_ground  = min over all 63 points of z − z_ground,
-    κ_vehicle = min over the points of the distal links (elbow, wrist, end effector, fingers) of d to
-                the vehicle's axis-aligned box padded by `vehicle_pad`,
+    κ_ground  = min over all points of z − z_ground,
+    κ_vehicle = min(min over the distal links' points (elbow, wrist, end effector, fingers) of d to the
+                vehicle's axis-aligned box padded by `vehicle_pad`,
+                min over the biceps' points of d to the vehicle box padded by
+                p_b = max(edge_spacing / 2 − margin, 0)),
     κ_self    = min over ordered non-adjacent link pairs (i, j) of d of link i's points in link j's box,
                 expressed in link j's frame (both orders of every pair).
 
-All of it is in the arm-base frame. `filter` holds the current setpoint when any of `checks`
-configurations on the straight joint-space path to the (clipped) proposal has κ below `margin`.
+All of it is in the arm-base frame; the default vehicle box and ground are the hull
+(`plugins.tracked.m113.HULL_MIN`/`HULL_MAX`) and the flat ground at the design ride height, both seen
+from the arm mount (`m113.hull_in_arm_base`, `m113.ground_z_in_arm_base`: about 1.83 m below the arm
+base). `filter` holds the current setpoint when any of `checks` configurations on the straight
+joint-space path to the (clipped) proposal has κ below `margin`.
 
-Consequences of the paper's definition with this arm's geometry (checked against MuJoCo in
-tests/plugins/test_fk_shield.py):
+Why these choices (checked against MuJoCo's contacts in tests/plugins/test_fk_shield.py):
 
-- The proximal links (shoulder, biceps) are not checked against the vehicle (the shoulder stands on
-  the roof, inside the padded box). The biceps dipping into the hull's front edge (shoulder pitch
-  below about −0.23 rad with |yaw| below about 0.5) is therefore missed where no distal point is near
-  the padded box: about 1 % of uniformly drawn configurations, up to 0.16 m deep.
-- κ_self includes the wrist–finger pairs, rigidly 0.1 m apart, so κ ≤ 0.1 m everywhere and the
-  observation κ̂ ≤ 0.2.
-- With the default ground (1.83 m below the arm base) the arm's lowest point stays about 0.3 m above
-  it: κ_ground only matters for a raised `ground_z`.
+- Only the shoulder is not checked against the vehicle: it stands on the roof, inside the vehicle box
+  by construction. The biceps starts 0.35 m above the roof (0.29 m with its box), above the padded box
+  too, but padding it by the paper's 0.2 m would keep it 0.29 m clear of the hull's front edge and the
+  tool could no longer reach down to the ground in front of the vehicle; it gets the thin pad p_b.
+- No false negatives against the hull: when two boxes intersect and no corner of the hull lies inside
+  the link's box, an edge of the link's box enters the hull; the nearest edge sample is at most
+  edge_spacing / 2 from its deepest point, so κ_vehicle < margin whenever that point is more than
+  edge_spacing / 2 − margin − pad deep, which p_b makes ≤ 0 for the biceps. The biceps (0.9 m from its
+  joint) cannot reach a hull corner; a distal box can, but no point of a distal box is farther than
+  0.1 m from its nearest edge sample, less than `vehicle_pad`. Corners and centres alone missed the
+  biceps dipping into the hull's front edge (the points 0.9 m apart along it).
+- The road-wheel treads beside and below the hull are not in the box: an arm link can only reach them
+  through the padded hull box, so their contacts are caught as well (none missed over 200,000 random
+  configurations of the backend's reach model).
+- The ground is within reach: the tool gets down to about 0.14 m below it in front of the hull, and
+  under the shield to about 0.07 m above it. The lowest point of a box is a corner, so κ_ground is
+  exact.
+- Within the joint limits no two non-adjacent links come closer than about 0.15 m, and the end
+  effector is never farther than 0.2 m (a wrist length) from the forearm's box: 0.15 ≤ κ_self ≤ 0.2, so
+  κ ≤ 0.2 m everywhere and the observation κ̂ ≤ 0.4.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import torch
@@ -43,14 +63,14 @@ from abstractor import registry as reg
 from abstractor.contracts.shield import Shield
 from plugins.derived.arm_fk import LINK_NAMES, ArmKinematics, arm_kinematics
 from plugins.tracked.arm import JOINTS, LINKS, LOWER, UPPER, adjacent_pairs
+from plugins.tracked.m113 import ground_z_in_arm_base, hull_in_arm_base
 
+MOUNTED_LINKS = ("shoulder",)
+"""Links standing on the vehicle at the mount: never checked against the vehicle box."""
+PROXIMAL_LINKS = ("biceps",)
+"""Links checked against the vehicle box padded by `FkBoxClearance.proximal_pad` only."""
 DISTAL_LINKS = ("elbow", "wrist", "end_effector", "finger_left", "finger_right")
-
-# Hull of the tracked vehicle in its chassis frame, and the arm mount in that frame (m).
-HULL_MIN_CHASSIS = (-4.17, -0.85, -0.13)
-HULL_MAX_CHASSIS = (0.214, 0.85, 1.25)
-ARM_BASE_IN_CHASSIS = (-0.3, 0.0, 1.25)
-CHASSIS_HEIGHT = 0.58  # the chassis origin above the ground
+"""Links checked against the vehicle box padded by `vehicle_pad` (the paper's check)."""
 
 
 def box_sdf(points: torch.Tensor, center: torch.Tensor, half: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -77,10 +97,63 @@ def box_sdf(points: torch.Tensor, center: torch.Tensor, half: torch.Tensor, dim:
     return excess.clamp_(min=0).square_().sum(dim=dim).sqrt_().add_(inside)
 
 
-def box_samples(center: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """The 8 corners and the centre of each box. (n, 3), (n, 3) → (n, 9, 3)."""
-    signs = np.array([*itertools.product((-1.0, 1.0), repeat=3), (0.0, 0.0, 0.0)])  # (9, 3)
-    return center[:, None, :] + signs[None, :, :] * half[:, None, :]
+def box_sdf_min(points: tuple[torch.Tensor, torch.Tensor, torch.Tensor], half: torch.Tensor) -> torch.Tensor:
+    """The least `box_sdf` over a set of points, one box per row, with the coordinates as separate slabs.
+
+    Args:
+        points: x, y and z of the points relative to the box centre, in the box frame; each of shape
+            (batch, n). (Contiguous slabs instead of a trailing axis of 3: about 20 % faster on a CPU.)
+        half: The box's half-extents. Shape: (3,).
+
+    Returns:
+        min over the n points of box_sdf. Shape: (batch,).
+    """
+    grad = torch.is_grad_enabled() and any(p.requires_grad for p in points)
+    excess = [p.abs() - h for p, h in zip(points, half, strict=True)]
+    deepest = torch.maximum(torch.maximum(excess[0], excess[1]), excess[2]).amin(dim=1)
+    if grad:
+        outside = sum(e.clamp(min=0).square() for e in excess)
+    else:  # in place on the fresh `excess`
+        outside = excess[0].clamp_(min=0).square_()
+        outside.add_(excess[1].clamp_(min=0).square_()).add_(excess[2].clamp_(min=0).square_())
+    assert isinstance(outside, torch.Tensor)
+    # A point inside gives a negative distance, below every point outside.
+    return torch.where(deepest < 0, deepest, outside.amin(dim=1).sqrt())
+
+
+def edge_samples(length: float, spacing: float) -> int:
+    """Interior samples on an edge of `length` so that neighbours are at most `spacing` apart."""
+    return max(math.ceil(length / spacing - 1e-9) - 1, 0)
+
+
+def box_samples(center: np.ndarray, half: np.ndarray, spacing: float) -> np.ndarray:
+    """Sample points of one box: its 8 corners, its centre, then the interior points of its 12 edges.
+
+    Each edge of length ℓ = 2·hₐ gets `edge_samples(ℓ, spacing)` evenly spaced interior points.
+
+    Args:
+        center: Box centre. Shape: (3,).
+        half: Box half-extents. Shape: (3,).
+        spacing: Largest distance between neighbouring samples along an edge (m).
+
+    Returns:
+        Shape: (9 + 4·Σₐ edge_samples(2·hₐ, spacing), 3).
+    """
+    center, half = np.asarray(center, dtype=float), np.asarray(half, dtype=float)
+    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+    unit = [corners, np.zeros((1, 3))]
+    for axis in range(3):
+        n = edge_samples(2 * half[axis], spacing)
+        if n == 0:
+            continue
+        others = [a for a in range(3) if a != axis]
+        along = np.linspace(-1.0, 1.0, n + 2)[1:-1]
+        for signs in itertools.product((-1.0, 1.0), repeat=2):
+            edge = np.zeros((n, 3))
+            edge[:, axis] = along
+            edge[:, others] = signs
+            unit.append(edge)
+    return center + np.concatenate(unit) * half
 
 
 def _vector(values: list[float], what: str) -> list[float]:
@@ -95,18 +168,20 @@ class FkBoxClearanceParams(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     vehicle_box_min: list[float] = Field(
-        default_factory=lambda: [a - b for a, b in zip(HULL_MIN_CHASSIS, ARM_BASE_IN_CHASSIS, strict=True)],
+        default_factory=lambda: list(hull_in_arm_base()[0]),
         description="Lower corner (x, y, z) of the vehicle's axis-aligned box in the arm-base frame (m).",
     )
     vehicle_box_max: list[float] = Field(
-        default_factory=lambda: [a - b for a, b in zip(HULL_MAX_CHASSIS, ARM_BASE_IN_CHASSIS, strict=True)],
+        default_factory=lambda: list(hull_in_arm_base()[1]),
         description="Upper corner (x, y, z) of the vehicle's axis-aligned box in the arm-base frame (m).",
     )
     vehicle_pad: float = Field(
-        default=0.2, ge=0, description="Padding added to every side of the vehicle box (m)."
+        default=0.2,
+        ge=0,
+        description="Padding added to every side of the vehicle box for the distal links (m).",
     )
     ground_z: float = Field(
-        default=-(ARM_BASE_IN_CHASSIS[2] + CHASSIS_HEIGHT),
+        default_factory=ground_z_in_arm_base,
         description="Height of the ground plane in the arm-base frame (m).",
     )
     margin: float = Field(
@@ -116,6 +191,11 @@ class FkBoxClearanceParams(BaseModel):
         default=5,
         ge=1,
         description="Configurations checked along the joint-space path, at fractions k/checks, k = 1..checks.",
+    )
+    edge_spacing: float = Field(
+        default=0.1,
+        gt=0,
+        description="Largest distance between neighbouring sample points along any edge of a link's box (m).",
     )
 
     @field_validator("vehicle_box_min", "vehicle_box_max")
@@ -140,6 +220,12 @@ class FkBoxClearance(Shield):
     `clearance` is the raw κ (m, negative: in collision); `filter` clips proposals to the joint limits
     and holds the current setpoint where any configuration on the way has κ < `margin`.
 
+    Attributes:
+        samples: Every link's sample points in its own frame, link after link. Shape: (points, 3).
+        point_link: Index into `LINKS` of each sample's link. Shape: (points,).
+        pairs: The (link, box) name pairs of κ_self, both orders of every non-adjacent pair.
+        proximal_pad: The padding of the vehicle box for `PROXIMAL_LINKS`, max(edge_spacing/2 − margin, 0).
+
     Args:
         params: `FkBoxClearanceParams`.
         kinematics: The arm's forward kinematics; default the shared `arm_kinematics()`.
@@ -151,6 +237,12 @@ class FkBoxClearance(Shield):
         self.kinematics = kinematics or arm_kinematics()
         center = np.array([link.box_center for link in LINKS], dtype=float)
         half = np.array([link.box_half for link in LINKS], dtype=float)
+        per_link = [box_samples(c, h, params.edge_spacing) for c, h in zip(center, half, strict=True)]
+        self.samples = np.concatenate(per_link)
+        self.point_link = np.repeat(np.arange(len(LINKS)), [len(p) for p in per_link])
+        bounds = np.cumsum([0, *(len(p) for p in per_link)])
+        self._slices = [slice(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
+        self.proximal_pad = max(params.edge_spacing / 2 - params.margin, 0.0)
         lo, hi = np.array(params.vehicle_box_min), np.array(params.vehicle_box_max)
         adjacent = adjacent_pairs()
         pairs = [
@@ -159,27 +251,40 @@ class FkBoxClearance(Shield):
             if frozenset((LINKS[i].name, LINKS[j].name)) not in adjacent
         ]
         self.pairs = tuple((LINK_NAMES[i], LINK_NAMES[j]) for i, j in pairs)
+        # κ_self per box j: the points of every link i paired with j, as runs of consecutive links.
+        self._self_boxes = sorted({j for _, j in pairs})
+        self._self_points = {j: self._runs([i for i, jj in pairs if jj == j]) for j in self._self_boxes}
+        self._distal = self._runs([LINK_NAMES.index(name) for name in DISTAL_LINKS])
+        self._proximal = self._runs([LINK_NAMES.index(name) for name in PROXIMAL_LINKS])
         self._constants64 = {
-            "samples": torch.as_tensor(box_samples(center, half)),  # (7, 9, 3) in link frames
+            "samples": torch.as_tensor(self.samples),  # (points, 3) in link frames
             "box_center": torch.as_tensor(center),
             "box_half": torch.as_tensor(half),
             "vehicle_center": torch.as_tensor((lo + hi) / 2),
-            "vehicle_half": torch.as_tensor((hi - lo) / 2 + params.vehicle_pad),
+            "distal_half": torch.as_tensor((hi - lo) / 2 + params.vehicle_pad),
+            "proximal_half": torch.as_tensor((hi - lo) / 2 + self.proximal_pad),
             "lower": torch.as_tensor(LOWER, dtype=torch.float64),
             "upper": torch.as_tensor(UPPER, dtype=torch.float64),
         }
-        self._distal = torch.tensor([LINK_NAMES.index(name) for name in DISTAL_LINKS])
-        self._pair_i = torch.tensor([i for i, _ in pairs])
-        self._pair_j = torch.tensor([j for _, j in pairs])
         self._cache: dict[tuple[torch.dtype, torch.device], dict[str, torch.Tensor]] = {}
+
+    def _runs(self, links: list[int]) -> list[slice]:
+        """The sample points of `links` as slices of consecutive links (the points are stored link by link)."""
+        runs: list[slice] = []
+        for k in sorted(links):
+            part = self._slices[k]
+            if runs and runs[-1].stop == part.start:
+                runs[-1] = slice(runs[-1].start, part.stop)
+            else:
+                runs.append(part)
+        return runs
 
     def _constants(self, like: torch.Tensor) -> dict[str, torch.Tensor]:
         key = (like.dtype, like.device)
         if key not in self._cache:
-            moved = {k: v.to(dtype=like.dtype, device=like.device) for k, v in self._constants64.items()}
-            for name in ("_distal", "_pair_i", "_pair_j"):
-                moved[name] = getattr(self, name).to(like.device)
-            self._cache[key] = moved
+            self._cache[key] = {
+                k: v.to(dtype=like.dtype, device=like.device) for k, v in self._constants64.items()
+            }
         return self._cache[key]
 
     def _check(self, q: torch.Tensor, what: str) -> None:
@@ -189,39 +294,65 @@ class FkBoxClearance(Shield):
                 f"got {q.dtype} {tuple(q.shape)}"
             )
 
+    def _slabs(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The sample points in the arm-base frame, coordinate-major (3, batch, points), and the link
+        rotations (batch, 7, 3, 3) and origins (batch, 7, 3)."""
+        self._check(q, "q")
+        c = self._constants(q)
+        pose = self.kinematics(q)
+        points = torch.cat(
+            [
+                torch.einsum("bki,ni->kbn", pose.rotation[:, k], c["samples"][part])
+                + pose.translation[:, k].T[:, :, None]
+                for k, part in enumerate(self._slices)
+            ],
+            dim=2,
+        )
+        return points, pose.rotation, pose.translation
+
     def link_points(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The 63 sample points and the link frames.
+        """The sample points and the link frames.
 
         Args:
             q: Joint angles (rad). Shape: (batch, 4).
 
         Returns:
-            Points in the arm-base frame, shape (batch, 7, 9, 3) (corners, then the centre), and the
-            link rotations (batch, 7, 3, 3) and origins (batch, 7, 3).
+            The points of `samples` in the arm-base frame, shape (batch, points, 3) (link after link, see
+            `point_link`), and the link rotations (batch, 7, 3, 3) and origins (batch, 7, 3).
         """
-        self._check(q, "q")
-        c = self._constants(q)
-        pose = self.kinematics(q)
-        points = torch.einsum("blij,lkj->blki", pose.rotation, c["samples"]) + pose.translation[:, :, None]
-        return points, pose.rotation, pose.translation
+        points, rotation, translation = self._slabs(q)
+        return points.permute(1, 2, 0), rotation, translation
 
     def clearance_terms(self, setpoint: torch.Tensor) -> dict[str, torch.Tensor]:
         """κ_ground, κ_vehicle and κ_self (m), each of shape (batch,)."""
         c = self._constants(setpoint)
         params = self.params
         assert isinstance(params, FkBoxClearanceParams)
-        points, rotation, translation = self.link_points(setpoint)
-        ground = (points[..., 2] - params.ground_z).amin(dim=(1, 2))
-        vehicle = box_sdf(points[:, c["_distal"]], c["vehicle_center"], c["vehicle_half"]).amin(dim=(1, 2))
-        i, j = c["_pair_i"], c["_pair_j"]
-        # Link i's samples in link j's frame: R_jᵀ R_i s + R_jᵀ (t_i − t_j), one pair per index p.
-        rotation_j = rotation[:, j].transpose(-1, -2)  # (batch, pairs, 3, 3)
-        relative = rotation_j @ rotation[:, i]
-        offset = rotation_j @ (translation[:, i] - translation[:, j])[..., None]  # (batch, pairs, 3, 1)
-        rotated = torch.einsum("psa,bpka->bpks", c["samples"][i], relative)  # (batch, pairs, 3, 9)
-        # rotated + offset − c_j, with the (small) offset folded into the centre.
-        own = box_sdf(rotated, c["box_center"][j][..., None] - offset, c["box_half"][j][..., None], dim=2)
-        return {"ground": ground, "vehicle": vehicle, "self": own.amin(dim=(1, 2))}
+        points, rotation, translation = self._slabs(setpoint)
+        ground = points[2].amin(dim=1) - params.ground_z
+
+        def in_vehicle_box(runs: list[slice], half: torch.Tensor) -> torch.Tensor:
+            centre = c["vehicle_center"]
+            x, y, z = (points[k] - centre[k] for k in range(3))
+            return torch.stack([box_sdf_min((x[:, r], y[:, r], z[:, r]), half) for r in runs]).amin(dim=0)
+
+        vehicle = torch.minimum(
+            in_vehicle_box(self._distal, c["distal_half"]), in_vehicle_box(self._proximal, c["proximal_half"])
+        )
+        own = []
+        for j in self._self_boxes:  # the 7 boxes: every point paired with box j, in box j's frame
+            rotation_j = rotation[:, j]  # (batch, 3, 3), columns: box j's axes in the arm-base frame
+            centre = translation[:, j] + rotation_j @ c["box_center"][j]  # (batch, 3)
+            for run in self._self_points[j]:
+                offset = [points[k][:, run] - centre[:, k, None] for k in range(3)]
+                x, y, z = (
+                    offset[0] * rotation_j[:, 0, m, None]
+                    + offset[1] * rotation_j[:, 1, m, None]
+                    + offset[2] * rotation_j[:, 2, m, None]
+                    for m in range(3)
+                )
+                own.append(box_sdf_min((x, y, z), c["box_half"][j]))
+        return {"ground": ground, "vehicle": vehicle, "self": torch.stack(own).amin(dim=0)}
 
     def clearance(self, setpoint: torch.Tensor) -> torch.Tensor:
         """Signed clearance κ of configurations (m; negative: in collision), not reduced by the margin.

@@ -3,10 +3,37 @@ forward kinematics and the clearance shield alike.
 
 The NRD paper's arm is an unpublished CAD import, so the numbers below are our own design for an
 arm of its kind: shoulder yaw, shoulder pitch, elbow pitch and wrist pitch, then a fixed
-end-effector with two fixed fingers, mounted on the front of the hull roof. Frames: the arm-base
-frame sits at the mount with x forward, z up; at q = 0 every link points along +x. The pitch joints
-turn about −y, so a positive angle raises the link. Each link's collision box is axis-aligned in its
-own frame (centre and half-extents), as the paper's box-SDF shield assumes.
+end-effector with two fixed fingers. Frames: the arm-base frame sits at the mount with x forward,
+z up (the chassis frame's axes); at q = 0 every link points along +x. The pitch joints turn about
+−y, so a positive angle raises the link. Each link's collision box is axis-aligned in its own frame
+(centre and half-extents), as the paper's box-SDF shield assumes.
+
+The design (lengths from joint to joint):
+
+- Mount: `plugins.tracked.m113.MOUNT`, (0.05, 0, 1.25) m in the chassis frame, on the hull roof 0.164 m
+  behind its front edge (the hull box and the mount are defined there, once).
+- Shoulder: the yaw joint at the base, a 0.24 x 0.24 x 0.35 m turret (52.5 kg); the shoulder pitch
+  joint on top of it, 0.35 m above the roof.
+- Biceps 0.9 m (15 kg), forearm (the "elbow" link) 1.2 m (13.5 kg), wrist 0.2 m (3 kg), end effector
+  and fingers (2.1 kg); the tool-centre point is 0.38 m beyond the wrist joint, 2.48 m from the
+  shoulder pitch joint when stretched.
+- Joint limits: yaw ±2.0, shoulder pitch −1.3..1.4, elbow −2.4..0.4, wrist ±1.6 rad.
+- Reach: the ground is 1.83 m below the arm base at the design ride height
+  (`m113.ground_z_in_arm_base`). The biceps clears the hull's front edge down to about −0.97 rad of
+  shoulder pitch (at yaw 0); hanging the forearm and the wrist straight down from there, the tool gets
+  to 1.97 m below the base in front of the hull, 0.14 m below the ground, without touching the hull
+  (a 0.9 m forearm would stop 0.18 m above the ground). Below −0.97 rad the biceps runs into the hull's
+  front edge; folded back over the roof the forearm lands on it.
+- No two links that move relative to each other can touch within the joint limits (the forearm,
+  longer than the biceps, passes the shoulder when folded): the self-clearance stays above 0.14 m.
+- HOME (0, 0.9, −1.9, −0.5): the biceps raised, the forearm pointing down-forward, the tool 1.23 m in
+  front of the base and 0.33 m below the roof, 0.29 m clear of the hull box padded by the shield's
+  0.2 m and 1.5 m above the ground.
+- PD gains: with KP 4500 and 2500 N·m/rad on shoulder and elbow pitch, the arm sags at most about
+  0.085 rad at the shoulder under its weight (stretched horizontally, 380 N·m). The damping gives
+  damping ratios of about 0.6 to 0.7 with the arm stretched (yaw and shoulder-pitch inertia about
+  63 kg·m²), higher as it folds, so a joint overshoots a target that stops by a few hundredths of a
+  radian (with the yaw's former KD 200, ζ 0.28, by up to 0.3 rad, into its limit).
 """
 
 from __future__ import annotations
@@ -44,10 +71,10 @@ class Link:
 
 
 LINKS: tuple[Link, ...] = (
-    Link("shoulder", "arm_base", (0.0, 0.0, 0.0), "shoulder_yaw", (0, 0, 1), 30.0, (0, 0, 0.1), (0.12, 0.12, 0.1)),
-    Link("biceps", "shoulder", (0.0, 0.0, 0.2), "shoulder_pitch", (0, -1, 0), 15.0, (0.45, 0, 0), (0.45, 0.06, 0.06)),
-    Link("elbow", "biceps", (0.9, 0.0, 0.0), "elbow_pitch", (0, -1, 0), 9.0, (0.4, 0, 0), (0.4, 0.05, 0.05)),
-    Link("wrist", "elbow", (0.8, 0.0, 0.0), "wrist_pitch", (0, -1, 0), 3.0, (0.1, 0, 0), (0.1, 0.045, 0.045)),
+    Link("shoulder", "arm_base", (0.0, 0.0, 0.0), "shoulder_yaw", (0, 0, 1), 52.5, (0, 0, 0.175), (0.12, 0.12, 0.175)),
+    Link("biceps", "shoulder", (0.0, 0.0, 0.35), "shoulder_pitch", (0, -1, 0), 15.0, (0.45, 0, 0), (0.45, 0.06, 0.06)),
+    Link("elbow", "biceps", (0.9, 0.0, 0.0), "elbow_pitch", (0, -1, 0), 13.5, (0.6, 0, 0), (0.6, 0.05, 0.05)),
+    Link("wrist", "elbow", (1.2, 0.0, 0.0), "wrist_pitch", (0, -1, 0), 3.0, (0.1, 0, 0), (0.1, 0.045, 0.045)),
     Link("end_effector", "wrist", (0.2, 0.0, 0.0), None, (0, 0, 1), 1.5, (0.05, 0, 0), (0.05, 0.07, 0.03)),
     Link("finger_left", "end_effector", (0.1, 0.05, 0.0), None, (0, 0, 1), 0.3, (0.06, 0, 0), (0.06, 0.012, 0.02)),
     Link("finger_right", "end_effector", (0.1, -0.05, 0.0), None, (0, 0, 1), 0.3, (0.06, 0, 0), (0.06, 0.012, 0.02)),
@@ -56,11 +83,11 @@ LINKS: tuple[Link, ...] = (
 TOOL_LINK = "end_effector"
 TOOL_POS = (0.18, 0.0, 0.0)  # the tool-centre point, between the fingertips, in the end-effector frame
 
-LOWER = np.array([-2.0, -0.6, -2.4, -1.6])  # joint limits (rad)
+LOWER = np.array([-2.0, -1.3, -2.4, -1.6])  # joint limits (rad)
 UPPER = np.array([2.0, 1.4, 0.4, 1.6])
-HOME = np.array([0.0, 0.9, -1.9, -0.5])  # tool in front of the hull, below the roof line
-KP = np.array([2000.0, 3000.0, 1500.0, 300.0])  # PD impedance towards q_cmd (N·m/rad)
-KD = np.array([200.0, 300.0, 150.0, 20.0])  # (N·m·s/rad)
+HOME = np.array([0.0, 0.9, -1.9, -0.5])  # tool in front of the hull, below the roof line, above the ground
+KP = np.array([3000.0, 4500.0, 2500.0, 300.0])  # PD impedance towards q_cmd (N·m/rad)
+KD = np.array([600.0, 700.0, 250.0, 20.0])  # (N·m·s/rad)
 TORQUE_LIMIT = np.array([1500.0, 2500.0, 1200.0, 200.0])  # (N·m)
 JOINT_DAMPING = 2.0  # passive viscous friction of every joint (N·m·s/rad)
 
@@ -72,7 +99,8 @@ def _inertia(mass: float, half: tuple[float, float, float]) -> tuple[float, floa
 
 
 def _fmt(values: tuple[float, ...] | np.ndarray) -> str:
-    return " ".join(f"{float(v):.9g}" for v in values)
+    """Numbers for the MJCF, exactly (the shortest repr that reads back as the same float)."""
+    return " ".join(repr(float(v)) for v in values)
 
 
 def _rotation(axis: tuple[float, float, float], angle: float) -> np.ndarray:

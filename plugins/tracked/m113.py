@@ -18,6 +18,16 @@ import numpy as np
 G = 9.81
 RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
 
+# Hull collision box in the chassis frame (M113_Chassis.cpp): x -4.17..0.214, width 1.70. Its height is
+# not in the data: z -0.13..1.25 is our choice (belly above the road-wheel hubs, roof 1.83 m above the
+# ground at the design ride height).
+HULL_MIN = (-4.17, -0.85, -0.13)
+HULL_MAX = (0.214, 0.85, 1.25)
+# The arm base in the chassis frame (our design; the arm is not part of the Chrono M113): on the roof,
+# 0.164 m behind its front edge, so that the shoulder's 0.24 m footprint stays on the roof (see
+# `plugins.tracked.arm`). The arm-base frame has the chassis frame's axes.
+MOUNT = (0.05, 0.0, 1.25)
+
 
 @dataclass(frozen=True)
 class M113:
@@ -27,13 +37,7 @@ class M113:
     chassis_mass: float = 7819.24
     chassis_com: tuple[float, float, float] = (-2.006, 0.0, 0.406)
     chassis_inertia: tuple[float, float, float] = (13983.08, 27287.61, 28805.57)
-    # Hull collision box (M113_Chassis.cpp): x -4.17..0.214, width 1.70. Its height is not in the data:
-    # z -0.13..1.25 is our choice (belly above the road-wheel tops' hubs, roof 1.83 m above ground).
-    hull_x: tuple[float, float] = (-4.17, 0.214)
-    hull_width: float = 1.70
-    hull_z: tuple[float, float] = (-0.13, 1.25)
-    # Arm base on the front of the hull roof (our design; the arm is not part of the Chrono M113).
-    arm_mount: tuple[float, float, float] = (-0.3, 0.0, 1.25)
+    # The hull box and the arm mount: HULL_MIN, HULL_MAX and MOUNT above.
     # Track assemblies at y = ±1.0795; road wheels, 5 per side, centres at z = -0.215.
     track_y: float = 1.0795
     wheel_z: float = -0.215
@@ -223,3 +227,23 @@ class M113:
             self.trailing_arm_mass + self.wheel_mass
         )
         return self.chassis_mass + running_gear + (self.shoes_left + self.shoes_right) * self.shoe_mass
+
+
+def hull_in_arm_base() -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The hull box's lower and upper corners in the arm-base frame (m): HULL_MIN − MOUNT, HULL_MAX − MOUNT.
+
+    (The arm-base frame has the chassis frame's axes.) With the default mount, x −4.22..0.164,
+    y −0.85..0.85, z −1.38..0: the front face 0.164 m ahead of the arm base, the top face the roof.
+    """
+    low = [h - m for h, m in zip(HULL_MIN, MOUNT, strict=True)]
+    high = [h - m for h, m in zip(HULL_MAX, MOUNT, strict=True)]
+    return (low[0], low[1], low[2]), (high[0], high[1], high[2])
+
+
+def ground_z_in_arm_base(spec: M113 | None = None) -> float:
+    """Height of the flat ground in the arm-base frame with the chassis at its design ride height (m).
+
+    −(ride height of the chassis origin + MOUNT z) = −(0.58 + 1.25) = −1.83 for the default `M113`.
+    (In the backend's reach mode the chassis is fixed exactly there.)
+    """
+    return -((spec or M113()).ride_height + MOUNT[2])

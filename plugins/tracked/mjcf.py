@@ -37,7 +37,7 @@ from typing import Literal
 import numpy as np
 
 from plugins.tracked import arm
-from plugins.tracked.m113 import M113
+from plugins.tracked.m113 import HULL_MAX, HULL_MIN, M113, MOUNT
 
 Mode = Literal["drive", "reach"]
 SIDES = ("left", "right")
@@ -190,12 +190,8 @@ def tracked_xml(spec: M113, mode: Mode, timestep: float) -> str:
         mode: "drive" (free chassis, arm fixed at HOME) or "reach" (fixed chassis, jointed arm).
         timestep: Physics step in seconds.
     """
-    hull_center = (sum(spec.hull_x) / 2, 0.0, sum(spec.hull_z) / 2)
-    hull_half = (
-        (spec.hull_x[1] - spec.hull_x[0]) / 2,
-        spec.hull_width / 2,
-        (spec.hull_z[1] - spec.hull_z[0]) / 2,
-    )
+    hull_low, hull_high = np.array(HULL_MIN), np.array(HULL_MAX)
+    hull_center, hull_half = (hull_low + hull_high) / 2, (hull_high - hull_low) / 2
     wheels = "".join(_wheel(spec, side, name, x, y, mode) for side, name, x, y in wheel_positions(spec))
     root = '<freejoint name="root"/>' if mode == "drive" else ""
     arm_xml = arm.arm_bodies(
@@ -226,7 +222,7 @@ def tracked_xml(spec: M113, mode: Mode, timestep: float) -> str:
       <camera name="arm" pos="3.5 -4.0 2.6" xyaxes="0.75 0.66 0 -0.25 0.28 0.93"/>
       {_running_gear(spec)}
       {wheels}
-      <body name="arm_base" pos="{_f(spec.arm_mount)}">
+      <body name="arm_base" pos="{_f(MOUNT)}">
         <geom type="cylinder" size="0.14 0.01" pos="0 0 0.005" contype="0" conaffinity="0" mass="0"
               rgba="0.3 0.3 0.3 1"/>
 {arm_xml}

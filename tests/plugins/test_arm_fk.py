@@ -22,7 +22,8 @@ from plugins.derived.arm_fk import (
     pinocchio_model,
     pinocchio_tool_positions,
 )
-from plugins.tracked.arm import HOME, JOINTS, LINKS, LOWER, TOOL_POS, UPPER, arm_only_xml
+from plugins.tracked.arm import HOME, JOINTS, LINKS, LOWER, TOOL_LINK, TOOL_POS, UPPER, arm_only_xml
+from plugins.tracked.m113 import ground_z_in_arm_base, hull_in_arm_base
 
 TOL = 1e-6  # m, and for rotation-matrix entries
 
@@ -100,8 +101,16 @@ def test_geometry_read_from_pinocchio_matches_the_table() -> None:
 def test_q_zero_and_home() -> None:
     kinematics = arm_kinematics()
     zero = kinematics(torch.zeros(1, 4, dtype=torch.float64))
-    torch.testing.assert_close(zero.tool, torch.tensor([[2.08, 0.0, 0.2]], dtype=torch.float64))
-    np.testing.assert_allclose(pinocchio_tool_positions(np.zeros(4)), [2.08, 0.0, 0.2], atol=TOL)
+    # At q = 0 every frame has the base's axes: the tool is the sum of the offsets down the chain.
+    parent = {link.name: link for link in LINKS}
+    stretched, name = np.array(TOOL_POS), TOOL_LINK
+    while name in parent:
+        stretched, name = stretched + parent[name].pos, parent[name].parent
+    assert (
+        stretched[0] > 2.4 and stretched[2] > 0.3
+    )  # 0.9 + 1.2 + 0.2 + 0.18 m forward, the shoulder's height up
+    torch.testing.assert_close(zero.tool, torch.tensor(stretched[None], dtype=torch.float64))
+    np.testing.assert_allclose(pinocchio_tool_positions(np.zeros(4)), stretched, atol=TOL)
     q = np.stack([np.zeros(4), HOME])
     pose = kinematics(torch.tensor(q))
     tool, position, rotation = mujoco_poses(q)
@@ -109,8 +118,9 @@ def test_q_zero_and_home() -> None:
     np.testing.assert_allclose(pose.tool.numpy(), pinocchio_tool_positions(q), atol=TOL)
     np.testing.assert_allclose(pose.translation.numpy(), position, atol=TOL)
     np.testing.assert_allclose(pose.rotation.numpy(), rotation, atol=TOL)
-    # HOME: the tool in front of the hull front (x > 0.514 m in the arm-base frame), below the roof.
-    assert pose.tool[1, 0] > 0.6 and pose.tool[1, 2] < 0.0
+    # HOME: the tool in front of the hull's front face, below the roof, above the ground.
+    (_, _, _), (front, _, roof) = hull_in_arm_base()
+    assert pose.tool[1, 0] > front + 0.5 and ground_z_in_arm_base() < pose.tool[1, 2] < roof
 
 
 def test_random_configurations_against_pinocchio_and_mujoco() -> None:

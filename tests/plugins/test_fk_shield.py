@@ -17,19 +17,30 @@ from abstractor.testing import ShieldContract
 from plugins.derived.arm_fk import LINK_NAMES
 from plugins.shields.fk_clearance import (
     DISTAL_LINKS,
+    MOUNTED_LINKS,
+    PROXIMAL_LINKS,
     FkBoxClearance,
     FkBoxClearanceParams,
     box_samples,
     box_sdf,
+    edge_samples,
 )
+from plugins.tracked import mjcf
 from plugins.tracked.arm import HOME, JOINTS, LINKS, LOWER, UPPER, adjacent_pairs, arm_only_xml
+from plugins.tracked.m113 import HULL_MAX, HULL_MIN, M113, MOUNT, ground_z_in_arm_base, hull_in_arm_base
 
 MARGIN = 0.03
-RAISED_GROUND = -0.9  # a ground the arm can reach (the default one, 1.83 m below the base, it cannot)
+GROUND = ground_z_in_arm_base()  # the real ground in the arm-base frame (about 1.83 m below the base)
+RAISED_GROUND = -0.9  # a ground the arm reaches almost everywhere in front and beside the vehicle
+HULL_FRONT = hull_in_arm_base()[1][0]  # the hull's front face, x in the arm-base frame
 GROUND_DIVE = (0.0, 0.0, -1.57, 0.0)  # biceps level in front of the hull, elbow and wrist straight down
+REACH_DOWN = (0.0, -0.8, -0.77, 0.0)  # biceps down past the hull's front edge, forearm hanging straight down
+# Shoulder pitched fully down: the biceps cuts the hull's front edge.
+BICEPS_INTO_THE_EDGE = (0.0, -1.3, 0.4, 0.0)
 ONTO_THE_HULL = (2.0, 0.0, -1.5, 0.0)  # turned back over the hull's side, elbow down into it
 FOLDED_BACK = (1.5, 1.0, -2.4, -0.5)  # shoulder pitched up, elbow folded back: the hand on the roof
-FINGERS_ON_SHOULDER = (0.0, 0.3, -2.4, -1.6)  # elbow and wrist fully folded: the fingers reach the shoulder
+# Elbow 0.6 rad past its limit: the forearm and wrist hit the shoulder.
+FOLDED_TOO_FAR = (0.0, 0.6, -3.0, -1.6)
 
 
 class TestFkBoxClearanceContract(ShieldContract):
@@ -103,18 +114,43 @@ def test_registered_with_strict_params() -> None:
     info = reg.shields.get("fk_box_clearance")
     assert info.obj is FkBoxClearance and info.params is FkBoxClearanceParams
     params = FkBoxClearanceParams()
-    np.testing.assert_allclose(params.vehicle_box_min, [-3.87, -0.85, -1.38], atol=1e-12)
-    np.testing.assert_allclose(params.vehicle_box_max, [0.514, 0.85, 0.0], atol=1e-12)
-    assert (params.vehicle_pad, params.ground_z, params.margin, params.checks) == (0.2, -1.83, 0.03, 5)
+    # The defaults are the hull and the ground seen from the arm mount (plugins.tracked.m113).
+    np.testing.assert_allclose(params.vehicle_box_min, np.subtract(HULL_MIN, MOUNT), atol=1e-12)
+    np.testing.assert_allclose(params.vehicle_box_max, np.subtract(HULL_MAX, MOUNT), atol=1e-12)
+    assert params.ground_z == pytest.approx(-(M113().ride_height + MOUNT[2]), abs=1e-12)
+    assert params.vehicle_box_max[2] == 0.0  # the arm base stands on the roof
+    assert (params.vehicle_pad, params.margin, params.checks, params.edge_spacing) == (0.2, 0.03, 5, 0.1)
     for bad in (
         {"vehicle_box_min": [0.0, 0.0]},
         {"vehicle_box_min": [1.0, 0.0, 0.0], "vehicle_box_max": [0.5, 1.0, 1.0]},
         {"checks": 0},
         {"margin": -0.1},
+        {"edge_spacing": 0.0},
         {"padding": 0.2},
     ):
         with pytest.raises(pydantic.ValidationError):
             FkBoxClearanceParams.model_validate(bad)
+
+
+def test_the_shield_and_the_backend_share_the_hull_the_mount_and_the_ground() -> None:
+    """The MJCF's hull geom and arm base are the constants the shield's defaults come from."""
+    spec = M113()
+    model = mujoco.MjModel.from_xml_string(mjcf.tracked_xml(spec, "reach", 0.002))
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    hull = model.geom("hull")
+    np.testing.assert_allclose(
+        data.geom_xpos[hull.id] - hull.size, np.add(HULL_MIN, (0, 0, spec.ride_height)), atol=1e-6
+    )
+    np.testing.assert_allclose(
+        data.geom_xpos[hull.id] + hull.size, np.add(HULL_MAX, (0, 0, spec.ride_height)), atol=1e-6
+    )
+    base = data.body("arm_base").xpos
+    np.testing.assert_allclose(base, np.add(MOUNT, (0, 0, spec.ride_height)), atol=1e-12)
+    params = FkBoxClearanceParams()
+    assert params.ground_z == pytest.approx(-base[2], abs=1e-12)  # the ground plane is z = 0
+    np.testing.assert_allclose(params.vehicle_box_min, data.geom_xpos[hull.id] - hull.size - base, atol=1e-6)
+    np.testing.assert_allclose(params.vehicle_box_max, data.geom_xpos[hull.id] + hull.size - base, atol=1e-6)
 
 
 def brute_force_box_distance(points: np.ndarray, centre: np.ndarray, half: np.ndarray) -> np.ndarray:
@@ -152,23 +188,55 @@ def test_box_sdf_matches_brute_force() -> None:
     np.testing.assert_allclose(-sdf[~outside], dense[~outside], atol=0.02)
 
 
-def test_samples_are_the_corners_and_the_centre() -> None:
-    samples = box_samples(np.array([[1.0, 2.0, 3.0]]), np.array([[0.1, 0.2, 0.3]]))
-    assert samples.shape == (1, 9, 3)
-    np.testing.assert_allclose(samples[0, 8], [1.0, 2.0, 3.0])
-    corners = {tuple(np.round(p, 9)) for p in samples[0, :8]}
+def test_samples_are_the_corners_the_centre_and_the_edges() -> None:
+    centre, half, spacing = np.array([1.0, 2.0, 3.0]), np.array([0.45, 0.06, 0.025]), 0.1
+    samples = box_samples(centre, half, spacing)
+    counts = [edge_samples(2 * h, spacing) for h in half]
+    assert counts == [8, 1, 0]  # 0.9 m: 9 gaps of 0.1 m; 0.12 m: 2 of 0.06 m; 0.05 m: none needed
+    assert samples.shape == (9 + 4 * sum(counts), 3)
+    corners = {tuple(np.round(p, 9)) for p in samples[:8]}
     assert corners == {
-        tuple(np.round(np.array([1.0, 2.0, 3.0]) + np.array(s) * [0.1, 0.2, 0.3], 9))
-        for s in itertools.product((-1, 1), repeat=3)
+        tuple(np.round(centre + np.array(s) * half, 9)) for s in itertools.product((-1, 1), repeat=3)
     }
-    points, _, _ = shield().link_points(q64(np.zeros(4)))
-    assert points.shape == (1, len(LINKS), 9, 3)
-    assert sorted(shield().pairs) == sorted(
+    np.testing.assert_allclose(samples[8], centre)
+    unit = (samples - centre) / half
+    assert np.all(np.sum(np.isclose(np.abs(unit[9:]), 1.0), axis=1) == 2)  # on an edge, not a corner
+    # Along every edge, neighbouring samples (corners included) are at most `spacing` apart.
+    for axis in range(3):
+        others = [a for a in range(3) if a != axis]
+        for signs in itertools.product((-1.0, 1.0), repeat=2):
+            on_edge = np.all(np.isclose(unit[:, others], signs), axis=1)
+            along = np.sort(samples[on_edge, axis])
+            assert len(along) == counts[axis] + 2
+            assert np.diff(along).max() <= spacing + 1e-12
+    assert edge_samples(0.1, 0.1) == 0 and edge_samples(0.1000001, 0.1) == 1
+    guard = shield()
+    assert len(guard.samples) == sum(
+        len(box_samples(np.array(link.box_center), np.array(link.box_half), 0.1)) for link in LINKS
+    )
+    assert len(guard.samples) == 191  # 13 to 53 per link
+    points, _, _ = guard.link_points(q64(np.zeros(4)))
+    assert points.shape == (1, len(guard.samples), 3)
+    assert sorted(guard.pairs) == sorted(
         (a.name, b.name)
         for a, b in itertools.permutations(LINKS, 2)
         if frozenset((a.name, b.name)) not in adjacent_pairs()
     )
-    assert len(shield().pairs) == 24  # 21 unordered pairs minus 9 joined or welded, both directions
+    assert len(guard.pairs) == 24  # 21 unordered pairs minus 9 joined or welded, both directions
+    assert {*MOUNTED_LINKS, *PROXIMAL_LINKS, *DISTAL_LINKS} == set(LINK_NAMES)
+    assert guard.proximal_pad == pytest.approx(0.1 / 2 - MARGIN)
+    assert shield(margin=0.08).proximal_pad == 0.0
+
+
+def test_the_biceps_stays_out_of_the_padded_box_at_its_mount() -> None:
+    """Why only the shoulder is left out: the biceps' points at its joint are above the padded box."""
+    guard = shield()
+    q = q64(*random_configurations(2000, seed=11))
+    points, _, translation = guard.link_points(q)
+    biceps = LINK_NAMES.index("biceps")
+    near_joint = points[:, guard.point_link == biceps]
+    near_joint = near_joint[(near_joint - translation[:, biceps, None]).norm(dim=-1) < 0.1]
+    assert near_joint.numel() and float(near_joint[:, 2].min()) > guard.params.vehicle_pad  # type: ignore[attr-defined]
 
 
 def numpy_clearance(q: np.ndarray, params: FkBoxClearanceParams) -> np.ndarray:
@@ -176,7 +244,10 @@ def numpy_clearance(q: np.ndarray, params: FkBoxClearanceParams) -> np.ndarray:
     model = mujoco.MjModel.from_xml_string(arm_only_xml())
     data = mujoco.MjData(model)
     low, high = np.array(params.vehicle_box_min), np.array(params.vehicle_box_max)
-    vehicle_c, vehicle_h = (low + high) / 2, (high - low) / 2 + params.vehicle_pad
+    vehicle_c = (low + high) / 2
+    pads = dict.fromkeys(DISTAL_LINKS, params.vehicle_pad) | dict.fromkeys(
+        PROXIMAL_LINKS, max(params.edge_spacing / 2 - params.margin, 0.0)
+    )
     out = []
     for row in q:
         data.qpos[:] = row
@@ -188,10 +259,11 @@ def numpy_clearance(q: np.ndarray, params: FkBoxClearanceParams) -> np.ndarray:
         world = {}
         for link in LINKS:
             rotation, origin = frames[link.name]
-            local = box_samples(np.array([link.box_center]), np.array([link.box_half]))[0]
+            local = box_samples(np.array(link.box_center), np.array(link.box_half), params.edge_spacing)
             world[link.name] = local @ rotation.T + origin
         kappa = min(p[2] - params.ground_z for pts in world.values() for p in pts)
-        for name in DISTAL_LINKS:
+        for name, pad in pads.items():
+            vehicle_h = (high - low) / 2 + pad
             kappa = min(kappa, brute_force_box_distance(world[name], vehicle_c, vehicle_h).min())
         for a, b in itertools.permutations(LINKS, 2):
             if frozenset((a.name, b.name)) in adjacent_pairs():
@@ -206,8 +278,9 @@ def numpy_clearance(q: np.ndarray, params: FkBoxClearanceParams) -> np.ndarray:
 
 def test_clearance_matches_a_per_env_reference_and_is_batched() -> None:
     q = random_configurations(100, seed=3)
-    q = np.concatenate([q, [HOME, GROUND_DIVE, ONTO_THE_HULL, FOLDED_BACK, FINGERS_ON_SHOULDER]])
-    for ground_z in (-1.83, RAISED_GROUND):
+    named = [HOME, GROUND_DIVE, REACH_DOWN, BICEPS_INTO_THE_EDGE, ONTO_THE_HULL, FOLDED_BACK, FOLDED_TOO_FAR]
+    q = np.concatenate([q, named])
+    for ground_z in (GROUND, RAISED_GROUND):
         guard = shield(ground_z=ground_z)
         batched = guard.clearance(q64(*q))
         assert batched.shape == (len(q),) and batched.dtype == torch.float64
@@ -223,60 +296,92 @@ def test_home_is_safe() -> None:
     guard = shield()
     terms = {k: float(v) for k, v in guard.clearance_terms(q64(HOME)).items()}
     assert min(terms.values()) > MARGIN, terms
+    assert terms["vehicle"] > 0.1 and terms["ground"] > 1.0, terms  # well clear of the padded hull
     assert float(guard.clearance(q64(HOME))) > MARGIN
+    tool = guard.kinematics(q64(HOME)).tool[0]
+    # In front of the hull, below the roof, above the ground.
+    assert tool[0] > HULL_FRONT + 0.5 and GROUND < float(tool[2]) < 0.0
     step = HOME + np.array([0.05, -0.05, 0.05, 0.05])
     filtered, rejected = guard.filter(q64(HOME), q64(step))
     assert not rejected.any()
     torch.testing.assert_close(filtered, q64(step))
 
 
-def test_the_default_ground_is_out_of_reach() -> None:
+def test_the_default_ground_is_within_reach_in_front_of_the_hull() -> None:
+    """Over a grid, the tool gets below the ground in front of the hull with the vehicle and self terms
+    clear; with the ground term too, the shield lets it down to a few centimetres above the ground."""
     grid = torch.cartesian_prod(
-        *(torch.linspace(float(lo), float(hi), n, dtype=torch.float64) for lo, hi, n in zip(LOWER, UPPER, (3, 21, 25, 17), strict=True))
+        *(torch.linspace(float(lo), float(hi), n, dtype=torch.float64) for lo, hi, n in zip((-0.2, *LOWER[1:]), (0.2, *UPPER[1:]), (3, 28, 29, 17), strict=True))
     )  # fmt: skip
-    lowest = float(shield().clearance_terms(grid)["ground"].min())
-    assert lowest > 0.25, lowest  # the arm's lowest point stays about 0.3 m above the ground
+    guard = shield()
+    terms = guard.clearance_terms(grid)
+    tool = guard.kinematics(grid).tool
+    clear = (terms["vehicle"] >= MARGIN) & (terms["self"] >= MARGIN) & (tool[:, 0] > HULL_FRONT)
+    lowest = float(tool[clear, 2].min())
+    allowed = clear & (terms["ground"] >= MARGIN)
+    lowest_allowed = float(tool[allowed, 2].min())
+    print(f"fk_box_clearance: lowest tool z in front of the hull {lowest:.3f} m (ground {GROUND:.3f} m); "
+          f"with the ground term {lowest_allowed - GROUND:.3f} m above the ground")  # fmt: skip
+    assert lowest < GROUND - 0.03
+    assert GROUND + MARGIN < lowest_allowed < GROUND + 0.15
 
 
 def test_driving_the_tool_into_the_ground_is_rejected() -> None:
-    guard = shield(ground_z=RAISED_GROUND)
-    terms = {k: float(v) for k, v in guard.clearance_terms(q64(GROUND_DIVE)).items()}
-    assert terms["ground"] < 0 < MARGIN < min(terms["vehicle"], terms["self"]), terms
-    assert mujoco_contacts(np.array([GROUND_DIVE]), scene_xml(RAISED_GROUND))[0], "MuJoCo sees no contact"
-    assert {c[1] for c in mujoco_contacts(np.array([GROUND_DIVE]), scene_xml(RAISED_GROUND))[0]} == {"ground"}
-    current = q64(HOME)
-    filtered, rejected = guard.filter(current, q64(GROUND_DIVE))
-    assert rejected.tolist() == [True]
-    assert torch.equal(filtered, current)
+    for ground_z, q in ((RAISED_GROUND, GROUND_DIVE), (GROUND, REACH_DOWN)):
+        guard = shield(ground_z=ground_z)
+        terms = {k: float(v) for k, v in guard.clearance_terms(q64(q)).items()}
+        assert terms["ground"] < 0 < MARGIN < min(terms["vehicle"], terms["self"]), (q, terms)
+        contacts = mujoco_contacts(np.array([q]), scene_xml(ground_z))[0]
+        assert contacts, f"MuJoCo sees no contact at {q}"
+        assert {c[1] for c in contacts} == {"ground"}
+        current = q64(HOME)
+        filtered, rejected = guard.filter(current, q64(q))
+        assert rejected.tolist() == [True]
+        assert torch.equal(filtered, current)
     assert float(shield().clearance(q64(GROUND_DIVE))) > MARGIN  # safe above the real ground
 
 
-@pytest.mark.parametrize("q", [ONTO_THE_HULL, FOLDED_BACK], ids=["turned_over_the_side", "folded_back"])
-def test_folding_onto_the_hull_is_caught(q: tuple[float, ...]) -> None:
+@pytest.mark.parametrize(
+    ("q", "links"),
+    [(ONTO_THE_HULL, DISTAL_LINKS), (FOLDED_BACK, DISTAL_LINKS), (BICEPS_INTO_THE_EDGE, PROXIMAL_LINKS)],
+    ids=["turned_over_the_side", "folded_back", "biceps_into_the_front_edge"],
+)
+def test_running_into_the_hull_is_caught(q: tuple[float, ...], links: tuple[str, ...]) -> None:
     guard = shield()
     terms = {k: float(v) for k, v in guard.clearance_terms(q64(q)).items()}
     assert terms["vehicle"] < 0, terms
-    contacts = mujoco_contacts(np.array([q]), scene_xml(-1.83))[0]
-    assert any(other == "vehicle" and link in DISTAL_LINKS for link, other, _ in contacts), contacts
+    contacts = mujoco_contacts(np.array([q]), scene_xml(GROUND))[0]
+    assert any(other == "vehicle" and link in links for link, other, _ in contacts), contacts
     filtered, rejected = guard.filter(q64(HOME), q64(q))
     assert rejected.tolist() == [True] and torch.equal(filtered, q64(HOME))
 
 
+def test_no_self_collision_within_the_joint_limits() -> None:
+    """The forearm is longer than the biceps: folded, it passes the shoulder, so no two moving links meet."""
+    grid = torch.cartesian_prod(
+        *(torch.linspace(float(lo), float(hi), n, dtype=torch.float64) for lo, hi, n in zip(LOWER, UPPER, (3, 15, 25, 17), strict=True))
+    )  # fmt: skip
+    own = shield().clearance_terms(grid)["self"]
+    # At most 0.2 m: the end effector is one wrist length from the forearm's box.
+    assert float(own.min()) > 0.14 and float(own.max()) <= 0.2 + 1e-9
+
+
 def test_self_collision_is_caught() -> None:
+    """Beyond the elbow's limit the forearm hits the shoulder; `filter` clips such a proposal first."""
     guard = shield()
-    terms = {k: float(v) for k, v in guard.clearance_terms(q64(FINGERS_ON_SHOULDER)).items()}
-    assert terms["self"] < 0, terms  # (the fingers are down by the roof, so κ_vehicle fires as well)
-    contacts = mujoco_contacts(np.array([FINGERS_ON_SHOULDER]), scene_xml(-1.83, self_collide=True))[0]
-    assert {(link, other) for link, other, _ in contacts} >= {
-        ("shoulder", "finger_left"),
-        ("shoulder", "finger_right"),
-    }
-    _, rejected = guard.filter(q64(HOME), q64(FINGERS_ON_SHOULDER))
-    assert rejected.tolist() == [True]
+    terms = {k: float(v) for k, v in guard.clearance_terms(q64(FOLDED_TOO_FAR)).items()}
+    assert terms["self"] < 0, terms  # (the hand is down by the roof, so κ_vehicle fires as well)
+    contacts = mujoco_contacts(np.array([FOLDED_TOO_FAR]), scene_xml(GROUND, self_collide=True))[0]
+    assert {(link, other) for link, other, _ in contacts} >= {("shoulder", "elbow"), ("shoulder", "wrist")}
+    clipped = np.clip(FOLDED_TOO_FAR, LOWER, UPPER)
+    assert float(guard.clearance_terms(q64(clipped))["self"]) > MARGIN
+    filtered, _ = guard.filter(q64(HOME), q64(FOLDED_TOO_FAR))
+    assert float(guard.clearance_terms(filtered)["self"]) > MARGIN
 
 
 def test_filter_checks_the_path_and_clips() -> None:
-    current, proposed = (0.1, 0.1, -1.5, -0.35), (1.4, 1.4, -2.4, 1.0)  # swinging round low over the hull
+    # Swinging round the hull's front corner and up: half-way the hand sweeps through the side's padding.
+    current, proposed = (-0.3, 0.0, -1.7, 1.1), (-1.8, 0.8, -1.7, 1.1)
     guard = shield()
     path = [np.array(current) + k / 5 * (np.array(proposed) - current) for k in range(6)]
     kappa = guard.clearance(q64(*path))
@@ -314,59 +419,102 @@ def test_filter_is_batched_and_row_independent() -> None:
 
 
 def reaching_down_in_front(n: int, seed: int) -> np.ndarray:
-    """Configurations with the forearm hanging in front of the hull (where only the ground is near)."""
-    low, high = np.array([-0.4, -0.1, -2.0, -1.0]), np.array([0.4, 0.4, -1.2, 1.0])
+    """Configurations with the biceps down in front of the hull and the forearm hanging (−1.25 to −1.9 rad
+    from the horizontal): the hand reaches the ground and below it."""
+    rng = np.random.default_rng(seed)
+    pitch = rng.uniform(-0.95, -0.6, size=n)
+    forearm = rng.uniform(-1.9, -1.25, size=n)
+    q = np.stack(
+        [rng.uniform(-0.3, 0.3, size=n), pitch, forearm - pitch, rng.uniform(-0.6, 0.6, size=n)], axis=1
+    )
+    assert (q >= LOWER).all() and (q <= UPPER).all()
+    return q
+
+
+def biceps_near_the_front_edge(n: int, seed: int) -> np.ndarray:
+    """Configurations with the shoulder pitched down past the hull's front edge (about −0.97 rad at yaw 0)."""
+    low, high = np.array([-0.8, -1.3, -1.0, -1.6]), np.array([0.8, -0.8, 0.4, 1.6])
     return np.random.default_rng(seed).uniform(low, high, size=(n, len(JOINTS)))
 
 
 @pytest.mark.parametrize(
     ("ground_z", "region"),
-    [(-1.83, "anywhere"), (RAISED_GROUND, "anywhere"), (RAISED_GROUND, "in_front")],
+    [(GROUND, "anywhere"), (GROUND, "in_front"), (RAISED_GROUND, "anywhere")],
 )
 def test_no_false_negatives_against_mujoco(ground_z: float, region: str) -> None:
-    q = random_configurations(200, seed=0) if region == "anywhere" else reaching_down_in_front(200, seed=8)
+    q = random_configurations(300, seed=0) if region == "anywhere" else reaching_down_in_front(300, seed=8)
     guard = shield(ground_z=ground_z)
     kappa = guard.clearance(q64(*q)).numpy()
     hit = {"ground": 0, "vehicle": 0}
     for n, contacts in enumerate(mujoco_contacts(q, scene_xml(ground_z))):
         for other in hit:
             links = {link for link, what, _ in contacts if what == other}
-            if other == "vehicle":
-                links &= set(DISTAL_LINKS)
             if links:
                 hit[other] += 1
                 assert kappa[n] < MARGIN, (q[n], other, links, kappa[n])
     terms = guard.clearance_terms(q64(*q))
     ground_only = int(((terms["ground"] < MARGIN) & (terms["vehicle"] >= MARGIN)).sum())
     print(
-        f"fk_box_clearance, ground at {ground_z} m, {region}: of 200 configurations MuJoCo puts "
-        f"{hit['ground']} into the ground and {hit['vehicle']} into the vehicle (distal links), all with "
-        f"κ < margin; the shield rejects {int((kappa < MARGIN).sum())}, {ground_only} by the ground alone"
+        f"fk_box_clearance, ground at {ground_z:.2f} m, {region}: of 300 configurations MuJoCo puts "
+        f"{hit['ground']} into the ground and {hit['vehicle']} into the vehicle, all with κ < margin; "
+        f"the shield rejects {int((kappa < MARGIN).sum())}, {ground_only} by the ground alone"
     )
-    if ground_z != RAISED_GROUND:
-        assert hit["ground"] == 0 and hit["vehicle"] > 20
-    elif region == "anywhere":
-        assert hit["ground"] > 20 and hit["vehicle"] > 20
-    else:
-        assert hit["ground"] > 20 and ground_only > 20
+    assert hit["ground"] > 10
+    if region == "anywhere":
+        assert hit["vehicle"] > 50
+    else:  # in front of the hull, the ground alone is in the way
+        assert ground_only > 50
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="the paper's check tests only the distal links against the vehicle box: the biceps dipping "
-    "into the hull's front edge (shoulder pitch below about -0.23 rad with |yaw| below about 0.5: about 1 % of uniform configurations, up to 0.16 m deep) is missed",
-)
 def test_no_false_negatives_for_the_biceps_against_the_hull() -> None:
-    q = np.concatenate([random_configurations(200, seed=0), [[0.0, -0.4, 0.3, 0.0]]])
+    """The biceps cutting the hull's front edge (missed by corners and centres alone), shallow cuts too."""
+    q = np.concatenate([random_configurations(300, seed=0), biceps_near_the_front_edge(300, seed=9)])
     kappa = shield().clearance(q64(*q)).numpy()
-    missed = [
-        (q[n].round(3).tolist(), round(min(d for link, other, d in contacts if (link, other) == ("biceps", "vehicle")), 3), round(float(kappa[n]), 3))
-        for n, contacts in enumerate(mujoco_contacts(q, scene_xml(-1.83)))
-        if ("biceps", "vehicle") in {(link, other) for link, other, _ in contacts} and kappa[n] >= MARGIN
-    ]  # fmt: skip
-    print(f"fk_box_clearance: biceps in the hull with κ ≥ margin (q, MuJoCo dist, κ): {missed}")
+    depths, missed = [], []
+    for n, contacts in enumerate(mujoco_contacts(q, scene_xml(GROUND))):
+        biceps = [d for link, other, d in contacts if (link, other) == ("biceps", "vehicle")]
+        if biceps:
+            depths.append(min(biceps))
+            if kappa[n] >= MARGIN:
+                missed.append((q[n].round(3).tolist(), round(min(biceps), 3), round(float(kappa[n]), 3)))
+    print(
+        f"fk_box_clearance: {len(depths)} configurations with the biceps in the hull "
+        f"({sum(d > -0.02 for d in depths)} less than 2 cm deep); missed (q, MuJoCo dist, κ): {missed}"
+    )
     assert not missed
+    assert len(depths) > 100 and sum(d > -0.02 for d in depths) > 3
+
+
+def test_no_false_negatives_against_the_backend_model() -> None:
+    """Against the reach-mode MJCF itself: the hull, the road-wheel treads, the ground and the self pairs.
+
+    The treads are not in the shield's box: an arm link reaches them only through the padded hull box.
+    """
+    model = mujoco.MjModel.from_xml_string(mjcf.tracked_xml(M113(), "reach", 0.002))
+    data = mujoco.MjData(model)
+    address = [model.jnt_qposadr[model.joint(joint).id] for joint in JOINTS]
+    arm_bodies = {model.body(link.name).id for link in LINKS}
+    rng = np.random.default_rng(12)
+    beside = rng.uniform([1.6, -1.3, -1.0, -1.6], [2.0, -0.3, 0.4, 1.6], size=(400, 4))  # turned back, down
+    beside[:, 0] *= rng.choice([-1.0, 1.0], size=400)
+    q = np.concatenate([random_configurations(600, seed=1), reaching_down_in_front(200, seed=2), beside])
+    kappa = shield().clearance(q64(*q)).numpy()
+    hit = {"hull": 0, "tread": 0, "ground": 0, "self": 0}
+    for n, row in enumerate(q):
+        data.qpos[address] = row
+        mujoco.mj_forward(model, data)
+        kinds = set()
+        for contact in data.contact[: data.ncon]:
+            if contact.dist >= 0:
+                continue
+            geoms = (contact.geom1, contact.geom2)
+            others = [model.geom(g).name for g in geoms if model.geom_bodyid[g] not in arm_bodies]
+            kinds.add(others[0].split("_")[0] if others else "self")
+        for kind in kinds:
+            hit[kind] += 1
+            assert kappa[n] < MARGIN, (row, kind, kappa[n])
+    print(f"fk_box_clearance against the reach model: configurations in contact {hit}, all with κ < margin")
+    assert hit["hull"] > 100 and hit["ground"] > 20 and hit["tread"] > 10 and hit["self"] == 0
 
 
 def test_observation_is_the_clipped_scaled_clearance() -> None:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from abstractor.testing import BackendContract
-from plugins.tracked import arm
+from plugins.tracked import arm, mjcf
 from plugins.tracked.backend import (
     CATALOG,
     COMMANDS,
@@ -21,7 +21,7 @@ from plugins.tracked.backend import (
     TrackedRegime,
     TrackedSim,
 )
-from plugins.tracked.m113 import M113, G
+from plugins.tracked.m113 import HULL_MAX, M113, MOUNT, G
 
 SPEC = M113()
 
@@ -209,8 +209,10 @@ def test_tool_signal_is_the_tool_site_in_the_arm_base_frame() -> None:
     world = d.xpos[base] + d.xmat[base].reshape(3, 3) @ tool(rows[-1])
     np.testing.assert_allclose(world, d.site_xpos[site], atol=1e-12)
     np.testing.assert_allclose(tool(rows[-1]), arm_only_tool(arm_cols(rows[-1], "q")), atol=1e-9)
-    # The arm base sits on the front of the hull roof.
-    np.testing.assert_allclose(d.xpos[base], [-0.3, 0.0, SPEC.ride_height + 1.25], atol=1e-12)
+    # The arm base sits at the mount on the hull roof, the chassis at its design ride height.
+    np.testing.assert_allclose(d.xpos[base], np.add(MOUNT, (0.0, 0.0, SPEC.ride_height)), atol=1e-12)
+    # On the roof, near its front edge.
+    assert MOUNT[2] == HULL_MAX[2] and HULL_MAX[0] - 0.2 < MOUNT[0] < HULL_MAX[0]
 
 
 def test_reach_pd_tracks_the_target_with_gravity_sag() -> None:
@@ -236,7 +238,7 @@ def test_reach_pd_tracks_the_target_with_gravity_sag() -> None:
     ("target", "link"),
     [
         (np.array([0.0, 0.0, -2.4, 0.0]), "finger"),  # forearm folded back: the fingers hit the hull front
-        (np.array([0.0, -0.6, -1.0, 0.0]), "biceps"),  # reaching down to the ground: the hull is in the way
+        (np.array([0.0, -1.3, 0.4, 0.0]), "biceps"),  # shoulder pitched fully down: the biceps cuts the edge
     ],
 )
 def test_commanding_the_arm_into_the_hull_ends_with_a_contact(target: np.ndarray, link: str) -> None:
@@ -248,25 +250,35 @@ def test_commanding_the_arm_into_the_hull_ends_with_a_contact(target: np.ndarray
     assert not col(rows[:-1], "arm.contacts").any()
 
 
-def test_the_ground_is_out_of_the_arms_reach() -> None:
-    """No pose within the joint limits brings an arm box within 0.2 m of the ground (hull ignored)."""
-    model = mujoco.MjModel.from_xml_string(arm.arm_only_xml())
+def test_reaching_down_in_front_ends_on_the_ground() -> None:
+    sim = make("reach", settle_s=0.2)
+    rows, infos = run(sim, command(q=np.array([0.0, -0.8, -0.77, 0.0])), 3.0)  # the forearm hanging down
+    assert infos[-1].terminated and infos[-1].reason.startswith("contact: ground-"), infos[-1].reason
+    assert tool(rows[-1])[0] > HULL_MAX[0] - MOUNT[0]  # in front of the hull
+
+
+def test_the_tool_reaches_below_the_ground_in_front_of_the_hull() -> None:
+    """Some pose within the joint limits puts the tool below the ground in front of the hull with no arm
+    box touching the hull or a tread (contacts with the ground ignored): low goals in front are reachable."""
+    model = mujoco.MjModel.from_xml_string(mjcf.tracked_xml(SPEC, "reach", 0.002))
     data = mujoco.MjData(model)
-    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], dtype=float)
+    address = [model.jnt_qposadr[model.joint(joint).id] for joint in arm.JOINTS]
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool")
+    ground = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
     lowest = np.inf
-    for pitch in np.linspace(arm.LOWER[1], arm.UPPER[1], 11):
-        for elbow in np.linspace(arm.LOWER[2], arm.UPPER[2], 15):
-            for wrist in np.linspace(arm.LOWER[3], arm.UPPER[3], 11):
-                data.qpos[:] = [0.0, pitch, elbow, wrist]
-                mujoco.mj_kinematics(model, data)
-                corners = data.geom_xpos[:, None, :] + np.einsum(
-                    "gij,gcj->gci",
-                    data.geom_xmat.reshape(-1, 3, 3),
-                    signs[None, :, :] * model.geom_size[:, None, :],
-                ).reshape(model.ngeom, 8, 3)
-                lowest = min(lowest, float(corners[..., 2].min()))
-    mount_height = SPEC.ride_height + SPEC.arm_mount[2]
-    assert mount_height + lowest > 0.2, mount_height + lowest
+    for pitch in np.linspace(arm.LOWER[1], 0.0, 27):
+        for elbow in np.linspace(arm.LOWER[2], arm.UPPER[2], 29):
+            for wrist in np.linspace(-0.4, 0.4, 5):
+                data.qpos[address] = [0.0, pitch, elbow, wrist]
+                mujoco.mj_forward(model, data)
+                z = float(data.site_xpos[site, 2])
+                if z >= lowest or data.site_xpos[site, 0] <= HULL_MAX[0]:  # the chassis frame is at x = 0
+                    continue
+                contacts = data.contact[: data.ncon]
+                if not any(c.dist < 0 and ground not in (c.geom1, c.geom2) for c in contacts):
+                    lowest = z
+    print(f"mujoco.tracked: lowest hull-free tool height in front of the hull {lowest:.3f} m (ground 0)")
+    assert lowest < -0.1, lowest  # below the ground plane, z = 0
 
 
 def test_commanding_a_joint_to_its_limit_ends_with_joint_limit() -> None:

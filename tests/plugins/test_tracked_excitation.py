@@ -16,7 +16,7 @@ from abstractor.testing import ExcitationContract
 from plugins.excitation.arm_targets import ArmTargetsParams
 from plugins.excitation.tracked_maneuvers import FAMILY_NAMES, TrackedManeuversParams
 from plugins.tracked import arm
-from plugins.tracked.backend import COMMANDS
+from plugins.tracked.backend import CATALOG, COMMANDS, StepInfo, TrackedBackend, TrackedParams, TrackedRegime
 
 DT = 0.02
 DRIVER = ("driver.steering", "driver.throttle", "driver.braking")
@@ -198,7 +198,8 @@ def test_targets_start_at_home_and_are_rate_limited(targets: list[Maneuver]) -> 
 
 def test_targets_stay_inside_the_shrunk_limits_and_cover_them(targets: list[Maneuver]) -> None:
     q = np.concatenate([cols(m, Q_CMD) for m in targets])
-    margin = 0.05
+    margin = ArmTargetsParams().margin
+    assert margin == 0.15
     assert (q >= arm.LOWER + margin - 1e-12).all() and (q <= arm.UPPER - margin + 1e-12).all()
     span = (q.max(axis=0) - q.min(axis=0)) / (arm.UPPER - arm.LOWER - 2 * margin)
     assert (span > 0.8).all(), span
@@ -220,7 +221,7 @@ def test_targets_need_the_arm_signals_and_room_inside_the_limits() -> None:
     with pytest.raises(UsageError, match=r"arm\.q_cmd\.shoulder_yaw"):
         excitation("arm_targets").episode(np.random.default_rng(0), driver_only, DT)
     with pytest.raises(UsageError, match="margin"):
-        excitation("arm_targets", margin=1.0).episode(np.random.default_rng(0), COMMANDS, DT)
+        excitation("arm_targets", margin=1.5).episode(np.random.default_rng(0), COMMANDS, DT)
     arm_only = SignalCatalog(tuple(s for s in COMMANDS if s.name in Q_CMD))
     m = excitation("arm_targets").episode(np.random.default_rng(0), arm_only, DT)
     assert m.commands.shape[1] == 4 and in_bounds(m, arm_only)
@@ -241,3 +242,38 @@ def test_targets_need_the_arm_signals_and_room_inside_the_limits() -> None:
 def test_bad_target_params_are_rejected(params: dict[str, Any]) -> None:
     with pytest.raises(ValidationError):
         ArmTargetsParams.model_validate(params)
+
+
+def episode_end(info: StepInfo) -> str:
+    """What ended a reach episode: "hull", "ground", "tread" or "self" contact, "joint limit", "unstable"."""
+    if info.unstable:
+        return "unstable"
+    if info.reason.startswith("contact: "):
+        geoms = info.reason.removeprefix("contact: ")
+        return next((kind for kind in ("ground", "hull", "tread") if kind in geoms), "self")
+    return info.reason.split(":")[0]
+
+
+def test_target_episodes_end_at_contacts_not_at_joint_limits() -> None:
+    """In the reach backend the PD's overshoot and sag stay inside the margin: no joint-limit ends."""
+    sim = TrackedBackend(TrackedParams(settle_s=0.5)).make(TrackedRegime(mode="reach"), 0, DT)
+    q_index = CATALOG.indices(tuple(f"arm.q.{joint}" for joint in arm.JOINTS))
+    margin = ArmTargetsParams().margin
+    ends: dict[str, int] = {}
+    furthest = 0.0  # how far the joints go past the goal range (rad)
+    for m in draws("arm_targets", 30):
+        sim.reset()
+        end = "full length"
+        for row in m.commands:
+            info = sim.step(row)
+            q = sim.read()[q_index]
+            furthest = max(
+                furthest, float(np.max(np.maximum(q - arm.UPPER + margin, arm.LOWER + margin - q)))
+            )
+            if info.terminated or info.unstable:
+                end = episode_end(info)
+                break
+        ends[end] = ends.get(end, 0) + 1
+    print(f"arm_targets in reach mode, 30 episodes: {ends}; furthest past the goal range {furthest:.3f} rad")
+    assert "joint limit" not in ends and "unstable" not in ends, ends
+    assert furthest < margin / 2
