@@ -60,11 +60,9 @@ collection:
   seed: 0
   workers: 2
 model:
-  # CPU-sized: 4 layers / 4 heads / 128 wide (the paper's 8/8/256/128 is the `paper` profile).
-  # Banded attention over the last 8 tokens with rotary positions, trained on 32-token windows
-  # (receptive field 4 x 7 + 1 = 29 <= 32): the model streams exactly from a KV cache in rollouts.
+  # CPU-sized: 4 layers / 4 heads / 128 wide, 32-step context (the paper's 8/8/256/128 is the `paper` profile).
   plugin: causal_transformer
-  params: {n_layer: 4, n_head: 4, n_embd: 128, context: 32, position: rope, window: 8}
+  params: {n_layer: 4, n_head: 4, n_embd: 128, context: 32, position: rope}
 training:
   loss: huber
   channel_weights: equal_domain_combined_std
@@ -82,11 +80,13 @@ task:
   params: {reference_s: 11.0, action_repeat: 5, max_steps: 180, history: 10, preview: 10}
 learner:
   plugin: rsl_rl.ppo
-  # CPU-sized: 128 envs, the NRD streamed from its KV cache (the paper: 2048 envs re-running the last
-  # k = 16 tokens every step, in `paper`).
+  # CPU-sized: 128 envs, the last 8 tokens re-run every step (the paper: 2048 envs, k = 16, in `paper`).
+  # The streaming variant (-o model.params.window=8 -o learner.nrd_context=null) learns 2.4x faster,
+  # but its policies transferred worse so far (README, "Streaming NRD rollouts").
   num_envs: 128
+  nrd_context: 8
   references_per_regime: 20
-  params: {iterations: 300, num_steps_per_env: 64, num_mini_batches: 4}
+  params: {iterations: 150, num_steps_per_env: 64, num_mini_batches: 4}
 transfer:
   references_per_regime: 20
 search:
@@ -116,6 +116,6 @@ profiles:
     # The paper's dataset sizes (82k flat / 2k soil episodes) and training budget; needs a cluster-sized collection.
     collection: {episodes: {flat: 82000, soft: 2000, bumpy: 20}, workers: 16}
     model:
-      params: {n_layer: 8, n_head: 8, n_embd: 256, context: 128, head_hidden: 256, position: learned, window: null}
+      params: {n_layer: 8, n_head: 8, n_embd: 256, context: 128, head_hidden: 256, position: learned}
     training: {epochs: 80, batches_per_epoch: 2000, warmup_steps: 1000}
     learner: {num_envs: 2048, nrd_context: 16, params: {iterations: 1000, num_mini_batches: 8}}
