@@ -24,8 +24,8 @@ def unit_scale(model: CausalTransformer) -> CausalTransformer:
 
 
 def hmmwv_default_model() -> CausalTransformer:
-    """The default HMMWV model architecture (15 states, 3 actions, 2 context values), fresh weights."""
-    spec = load_spec(ROOT / "specs" / "hmmwv.yaml")
+    """The default HMMWV model architecture with an 8-token window (its streaming variant), fresh weights."""
+    spec = load_spec(ROOT / "specs" / "hmmwv.yaml", overrides=["model.params.window=8"])
     assert spec.model is not None and spec.model.plugin == "causal_transformer"
     torch.manual_seed(0)
     return unit_scale(CausalTransformer(CausalTransformerParams.model_validate(spec.model.params), 15, 3, 2))
