@@ -22,6 +22,7 @@ from abstractor import registry as reg
 from abstractor.contracts.backend import SignalCatalog
 from abstractor.contracts.excitation import Excitation, Maneuver
 from abstractor.errors import UsageError
+from plugins.excitation.commands import command_matrix
 from plugins.tracked import arm
 
 FAMILY = "targets"
@@ -121,12 +122,5 @@ class ArmTargets(Excitation):
                 next_goal_s += p.retarget_s * rng.uniform(1 - p.retarget_jitter, 1 + p.retarget_jitter)
             gap = goal - q
             q = np.where(np.abs(gap) <= max_step, goal, q + np.sign(gap) * max_step)
-        out = np.zeros((n_steps, len(commands)))
-        for j, signal in enumerate(commands):
-            if signal.name in p.joints:
-                out[:, j] = targets[:, p.joints.index(signal.name)]
-            elif signal.name in DRIVER_HOLD:
-                out[:, j] = DRIVER_HOLD[signal.name]
-            if signal.bounds is not None:
-                out[:, j] = np.clip(out[:, j], *signal.bounds)
-        return Maneuver(out, FAMILY)
+        columns = {name: targets[:, j] for j, name in enumerate(p.joints)}
+        return Maneuver(command_matrix(commands, columns, n_steps, DRIVER_HOLD), FAMILY)

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from abstractor import registry as reg
 from abstractor.contracts.backend import SignalCatalog
 from abstractor.contracts.excitation import Excitation, Maneuver
-from abstractor.errors import UsageError
+from plugins.excitation.commands import command_matrix, rate_limit, require_driver
 from plugins.tracked import arm
 
 FAMILY_NAMES = (
@@ -252,29 +252,6 @@ FAMILIES: dict[str, Family] = {
 }
 
 
-def rate_limit(target: np.ndarray, max_step: float) -> np.ndarray:
-    """Follow `target` from 0, changing by at most `max_step` per step. Shape: like `target`."""
-    out, value = np.empty_like(target), 0.0
-    for i, goal in enumerate(target.tolist()):
-        value += min(max(goal - value, -max_step), max_step)
-        out[i] = value
-    return out
-
-
-def fill_columns(commands: SignalCatalog, columns: dict[str, np.ndarray], n_steps: int) -> np.ndarray:
-    """The command matrix in catalog order: the given columns, HOME for arm targets, 0 elsewhere,
-    clipped to each signal's bounds. Shape: (n_steps, len(commands))."""
-    out = np.zeros((n_steps, len(commands)))
-    for j, signal in enumerate(commands):
-        if signal.name in columns:
-            out[:, j] = columns[signal.name]
-        elif signal.name in ARM_HOLD:
-            out[:, j] = ARM_HOLD[signal.name]
-        if signal.bounds is not None:
-            out[:, j] = np.clip(out[:, j], *signal.bounds)
-    return out
-
-
 @reg.excitations.register("tracked_maneuvers", params=TrackedManeuversParams)
 class TrackedManeuvers(Excitation):
     """Seeded skid-steer driver maneuvers (steps, doublets, sines, chirps, pivots, braking, coasting).
@@ -298,15 +275,7 @@ class TrackedManeuvers(Excitation):
             UsageError: the catalog lacks the steering, throttle or braking signal, or sample_dt <= 0.
         """
         p = self.params
-        roles = (p.steering, p.throttle, p.braking)
-        missing = [name for name in roles if name not in commands]
-        if missing:
-            raise UsageError(
-                f"tracked_maneuvers needs the command signals {missing}, which the backend lacks "
-                f"(its commands: {list(commands.names)}); set the params steering/throttle/braking"
-            )
-        if sample_dt <= 0:
-            raise UsageError(f"tracked_maneuvers needs sample_dt > 0, got {sample_dt}")
+        require_driver("tracked_maneuvers", (p.steering, p.throttle, p.braking), commands, sample_dt)
 
         names = self.families()
         weights = np.array([p.family_weights[name] for name in names])
@@ -325,4 +294,4 @@ class TrackedManeuvers(Excitation):
         steer = rate_limit(steer, p.steering_rate * sample_dt)
         pedal = rate_limit(pedal, p.pedal_rate * sample_dt)
         columns = {p.steering: steer, p.throttle: np.maximum(pedal, 0.0), p.braking: np.maximum(-pedal, 0.0)}
-        return Maneuver(fill_columns(commands, columns, n_steps), family)
+        return Maneuver(command_matrix(commands, columns, n_steps, ARM_HOLD), family)

@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from abstractor import registry as reg
 from abstractor.contracts.backend import SignalCatalog
 from abstractor.contracts.excitation import Excitation, Maneuver
-from abstractor.errors import UsageError
+from plugins.excitation.commands import command_matrix, rate_limit, require_driver
 
 FAMILY_WEIGHTS = {
     "multi_steer": 0.30,
@@ -216,15 +216,6 @@ def _pick(rng: np.random.Generator, weights: dict[str, float], names: tuple[str,
     return names[int(rng.choice(len(names), p=p / p.sum()))]
 
 
-def _rate_limit(target: np.ndarray, max_step: float) -> np.ndarray:
-    """Follow `target` from 0, changing by at most `max_step` per step. Shape: like `target`."""
-    out, value = np.empty_like(target), 0.0
-    for i, goal in enumerate(target.tolist()):
-        value += min(max(goal - value, -max_step), max_step)
-        out[i] = value
-    return out
-
-
 @reg.excitations.register("vehicle_maneuvers", params=VehicleManeuversParams)
 class VehicleManeuvers(Excitation):
     """Seeded driver maneuvers (multi-steer, turns, sines, chirps, doublets, braking) over speed bands.
@@ -248,15 +239,7 @@ class VehicleManeuvers(Excitation):
             UsageError: the catalog lacks the steering, throttle or braking signal, or sample_dt <= 0.
         """
         p = self.params
-        roles = (p.steering, p.throttle, p.braking)
-        missing = [name for name in roles if name not in commands]
-        if missing:
-            raise UsageError(
-                f"vehicle_maneuvers needs the command signals {missing}, which the backend lacks "
-                f"(its commands: {list(commands.names)}); set the params steering/throttle/braking"
-            )
-        if sample_dt <= 0:
-            raise UsageError(f"vehicle_maneuvers needs sample_dt > 0, got {sample_dt}")
+        require_driver("vehicle_maneuvers", (p.steering, p.throttle, p.braking), commands, sample_dt)
 
         family = _pick(rng, p.family_weights, self.families())
         band = BANDS[_pick(rng, p.band_weights, tuple(BANDS))]
@@ -278,12 +261,7 @@ class VehicleManeuvers(Excitation):
             steer = np.where(stopping & ~launching, 0.0, steer)
             pedal = np.where(stopping & ~launching, -rng.uniform(0.3, 0.9), pedal)
 
-        steer = _rate_limit(steer, p.steering_rate * sample_dt)
-        pedal = _rate_limit(pedal, p.pedal_rate * sample_dt)
-        out = np.zeros((n_steps, len(commands)))
-        for name, column in zip(roles, (steer, np.maximum(pedal, 0.0), np.maximum(-pedal, 0.0)), strict=True):
-            out[:, commands.index(name)] = column
-        for j, signal in enumerate(commands):
-            if signal.bounds is not None:
-                out[:, j] = np.clip(out[:, j], *signal.bounds)
-        return Maneuver(out, family)
+        steer = rate_limit(steer, p.steering_rate * sample_dt)
+        pedal = rate_limit(pedal, p.pedal_rate * sample_dt)
+        columns = {p.steering: steer, p.throttle: np.maximum(pedal, 0.0), p.braking: np.maximum(-pedal, 0.0)}
+        return Maneuver(command_matrix(commands, columns, n_steps), family)
