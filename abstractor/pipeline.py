@@ -17,7 +17,7 @@ from abstractor.dynamics.train import selected_checkpoint, train
 from abstractor.env.build import build_backend
 from abstractor.env.learn import learn
 from abstractor.env.transfer import transfer
-from abstractor.report.html import learning_curve, table_html, transfer_figures, write_report
+from abstractor.report.html import learning_curve, table_html, write_report
 from abstractor.spec import AbstractionSpec
 
 
@@ -71,6 +71,27 @@ def run(
     return report, times
 
 
+def transfer_sections(
+    spec: AbstractionSpec, data: dict[str, Any], out: Path
+) -> list[tuple[str, str, list[Path]]]:
+    """One report section per transfer battery: its summary table and the task's figures."""
+    from abstractor import registry as reg
+
+    task_cls = reg.tasks.get(spec.task.plugin).obj if spec.task is not None else None
+    batteries = data.get("batteries") or {
+        "references": {"episodes": data["references"], "summary": data["summary"]}
+    }
+    sections = []
+    for name, battery in batteries.items():
+        summary = battery["summary"]
+        rows = [{"group": group, **values} for group, values in summary.items()]
+        columns = list(dict.fromkeys(k for row in rows for k in row))
+        figures = task_cls.figures(name, battery["episodes"], summary, out) if task_cls is not None else []
+        title = "Closed-loop transfer in the simulator" + ("" if len(batteries) == 1 else f": {name}")
+        sections.append((title, table_html(rows, columns), figures))
+    return sections
+
+
 def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy: Path, transfer_json: Path,
                  times: dict[str, float]) -> Path:  # fmt: skip
     out = Path(runs_dir) / spec.name / f"report-{policy.name.removeprefix('policy-')}"
@@ -88,12 +109,7 @@ def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy:
     ))  # fmt: skip
     curve = learning_curve(policy / "learner", out)
     sections.append(("Policy learning (PPO in the frozen NRD)", "", [curve] if curve else []))
-    rows = [{"regime": r, **v} for r, v in data["summary"].items()]
-    columns = ["regime", "references", "completed", "median_xy_rmse", "mean_xy_rmse", "iqr_low", "iqr_high",
-               "median_yaw_rmse", "median_final_error"]  # fmt: skip
-    sections.append(
-        ("Closed-loop transfer in the simulator", table_html(rows, columns), transfer_figures(data, out))
-    )
+    sections += transfer_sections(spec, data, out)
     frames = sorted((policy / "frames").glob("*.png"))
     if frames:
         (out / "frames").mkdir(exist_ok=True)
@@ -117,6 +133,14 @@ def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy:
         )
     )
     (out / "summary.json").write_text(
-        json.dumps({"times": times, "transfer": data["summary"], "throughput": speed_rows}, indent=2)
+        json.dumps(
+            {
+                "times": times,
+                "transfer": {k: v["summary"] for k, v in data.get("batteries", {}).items()}
+                or data["summary"],
+                "throughput": speed_rows,
+            },
+            indent=2,
+        )
     )
     return write_report(out, f"abstractor run: {spec.name}", sections)

@@ -41,15 +41,29 @@ def transfer_command(
 
 
 def print_transfer(path: Path) -> None:
-    summary = json.loads(path.read_text())["summary"]
-    table = Table(title=f"closed-loop transfer ({path})")
-    for column in ("regime", "completed", "median XY RMSE", "mean XY RMSE", "IQR", "median yaw RMSE"):
-        table.add_column(column, justify="right")
-    for regime, s in summary.items():
-        table.add_row(regime, f"{s['completed']}/{s['references']}", f"{s['median_xy_rmse']:.3f} m",
-                      f"{s['mean_xy_rmse']:.3f} m", f"{s['iqr_low']:.3f}-{s['iqr_high']:.3f} m",
-                      f"{s['median_yaw_rmse']:.3f} rad")  # fmt: skip
-    console.print(table)
+    """Each battery's summary table of a `transfer.json`."""
+    data = json.loads(path.read_text())
+    batteries = data.get("batteries") or {"references": {"summary": data["summary"]}}
+    for name, battery in batteries.items():
+        summary = battery["summary"]
+        columns = list(dict.fromkeys(k for row in summary.values() for k in row))
+        table = Table(title=f"closed-loop transfer, {name} ({path})")
+        table.add_column("group")
+        for column in columns:
+            table.add_column(column.replace("_", " "), justify="right")
+        for group, row in summary.items():
+            table.add_row(group, *(_cell(row.get(c)) for c in columns))
+        console.print(table)
+
+
+def _cell(value: object) -> str:
+    if isinstance(value, bool) or value is None:
+        return "" if value is None else str(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    return str(value)
 
 
 @handles_errors

@@ -8,14 +8,36 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from pydantic import BaseModel
 
 if TYPE_CHECKING:
+    from abstractor.contracts.shield import Shield
     from abstractor.env.provider import Layout, Provider, WarmStart
     from abstractor.env.references import Segment
+
+
+@dataclass(frozen=True)
+class Battery:
+    """One evaluation battery of the transfer stage.
+
+    Attributes:
+        name: Names the battery in `transfer.json` and the report.
+        overrides: Task params merged over the evaluation params for this battery.
+        num_envs: Envs (one episode each); None: one per evaluation start (the stage records
+            `transfer.references_per_regime` starts per regime).
+        regimes: Regimes whose starts it uses; None: the transfer section's.
+    """
+
+    name: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    num_envs: int | None = None
+    regimes: tuple[str, ...] | None = None
 
 
 class Task(abc.ABC):
@@ -40,6 +62,8 @@ class Task(abc.ABC):
     n_obs: int
     action_repeat: int
     max_steps: int
+    uses_shield: bool = False
+    """True when the task applies the shield itself (`attach_shield`); else `TaskEnv` filters its actions."""
 
     def __init__(
         self,
@@ -56,6 +80,7 @@ class Task(abc.ABC):
         self.num_envs = num_envs
         self.dt = dt
         self.device = device
+        self.shield: Shield | None = None
 
     @abc.abstractmethod
     def reset(self, env_ids: torch.Tensor, provider: Provider) -> WarmStart:
@@ -87,3 +112,56 @@ class Task(abc.ABC):
     def metrics(self) -> dict[str, torch.Tensor]:
         """Per-env quantities to log (means are logged). Shapes: (num_envs,)."""
         return {}
+
+    def attach_shield(self, shield: Shield) -> None:
+        """Give a task that `uses_shield` the spec's shield (filtering, clearance observations)."""
+        self.shield = shield
+
+    # ------------------------------------------------------------------ transfer batteries (optional)
+
+    def batteries(self) -> tuple[Battery, ...]:
+        """The evaluation batteries the transfer stage runs, each env for one episode."""
+        return (Battery("references"),)
+
+    def trace(self, provider: Provider) -> dict[str, torch.Tensor]:
+        """Per-env values recorded after the reset and after every policy step of a transfer episode.
+
+        Default: `metrics()` and every derived output, as "<entry>.<output>". Shapes: (num_envs,).
+        """
+        out = dict(self.metrics())
+        for name, outputs in self.layout.derived.items():
+            values = provider.derived[name]
+            out.update({f"{name}.{o}": values[:, j] for j, o in enumerate(outputs)})
+        return out
+
+    def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
+        """What one transfer episode of env `env` shows.
+
+        Args:
+            env: The env.
+            trace: Each `trace` key over the episode. Shape: (policy steps + 1,), row 0 after the reset.
+            status: "completed" (truncated), "terminated" (by the task), "failed" (the simulator
+                diverged) or "ended: <reason>" (the simulator ended it, e.g. a contact).
+
+        Returns:
+            JSON-serializable values; the default: the final value of every trace key.
+        """
+        return {"status": status, "steps": len(next(iter(trace.values()))) - 1,
+                **{k: float(v[-1]) for k, v in trace.items()}}  # fmt: skip
+
+    def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+        """Rows of the battery's summary table by group (e.g. regime): name → column → value."""
+        keys = [k for k, v in episodes[0].items() if isinstance(v, int | float)] if episodes else []
+        return {
+            battery: {
+                "episodes": len(episodes),
+                **{k: float(np.mean([e[k] for e in episodes])) for k in keys},
+            }
+        }
+
+    @classmethod
+    def figures(
+        cls, battery: str, episodes: list[dict[str, Any]], summary: dict[str, dict[str, float]], out: Path
+    ) -> list[Path]:
+        """Plots of a battery written under `out` (the report directory)."""
+        return []

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from abstractor.contracts.backend import Backend, Simulation
+from abstractor.contracts.backend import Backend, Simulation, StepInfo
 from abstractor.contracts.derived import Derived
 from abstractor.dynamics.projection import Projection
 from abstractor.env.provider import Layout, Provider, WarmStart
@@ -63,6 +63,10 @@ class BackendProvider(Provider):
         self.z = torch.zeros(num_envs, n, dtype=torch.float64)
         self.regime = torch.zeros(num_envs, dtype=torch.long)
         self.failed = torch.zeros(num_envs, dtype=torch.bool)
+        self.ended = torch.zeros(num_envs, dtype=torch.bool)
+        #: Why the simulator ended or failed each env's episode ("" while it runs).
+        self.reason = [""] * num_envs
+        self.catalog = catalog
         self.derived = {
             name: torch.zeros(num_envs, len(p.outputs()), dtype=torch.float64)
             for name, (p, _) in derived.items()
@@ -83,10 +87,13 @@ class BackendProvider(Provider):
             self.signals[env] = sim.read()
             self.origin[env] = self.signals[env].copy()
             self.failed[env] = False
+            self.ended[env] = False
+            self.reason[env] = ""
             self.regime[env] = int(warm.regime[k])
             for command in warm.commands[k].numpy():
-                if sim.step(command).unstable:
-                    self.failed[env] = True
+                info = sim.step(command)
+                if info.unstable or info.terminated:
+                    self._stop(env, info)
                     break
             self.signals[env] = sim.read()
         self._refresh(env_ids, warm)
@@ -108,15 +115,17 @@ class BackendProvider(Provider):
     def step(self, action: torch.Tensor) -> None:
         act = action.detach().cpu().double().numpy()
         for env, sim in enumerate(self.sims):
-            if sim is None or bool(self.failed[env]):
+            if sim is None or bool(self.failed[env]) or bool(self.ended[env]):
                 continue
             command = self.command_default.copy()
             command[self.action_to_command] = act[env]
             info = sim.step(command)
             if info.unstable:
-                self.failed[env] = True
+                self._stop(env, info)
                 continue
             self.signals[env] = sim.read()
+            if info.terminated:
+                self._stop(env, info)
         all_ids = torch.arange(self.num_envs)
         self.z.copy_(torch.from_numpy(self.signals[:, self.state_columns]))
         channels = torch.cat([self.z, action.detach().cpu().double()], dim=-1)
@@ -124,6 +133,32 @@ class BackendProvider(Provider):
             integrated = plugin.step(channels[:, columns].to(self.derived[name].dtype))
             self.derived[name].copy_(integrated)
         self._refresh(all_ids, None)
+
+    def _stop(self, env: int, info: StepInfo) -> None:
+        """The simulator of `env` diverged (failed) or ended its episode; it is not stepped again."""
+        if info.unstable:
+            self.failed[env] = True
+        else:
+            self.ended[env] = True
+        self.reason[env] = info.reason or ("unstable" if info.unstable else "terminated")
+
+    def release(self, env_ids: torch.Tensor) -> None:
+        """Close the simulators of finished envs; their last state stays readable."""
+        for env in env_ids.tolist():
+            sim = self.sims[env]
+            if sim is not None:
+                sim.close()
+                self.sims[env] = None
+
+    def signal(self, name: str) -> torch.Tensor:
+        """The latest value of backend signal `name` in every env. Shape: (num_envs,), float64.
+
+        Raises:
+            UsageError: the backend has no such signal.
+        """
+        if name not in self.catalog.names:
+            raise UsageError(f"the backend has no signal '{name}' (see `abstractor plugins show`)")
+        return torch.from_numpy(self.signals[:, self.catalog.index(name)].copy())
 
     def close(self) -> None:
         for sim in self.sims:

@@ -9,6 +9,7 @@ import torch
 from abstractor import registry as reg
 from abstractor.contracts.backend import Backend
 from abstractor.contracts.derived import Derived
+from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import Task
 from abstractor.dynamics.projection import Projection
 from abstractor.env.provider import Layout
@@ -32,6 +33,15 @@ def build_backend(spec: AbstractionSpec) -> Backend:
     info = reg.backends.get(spec.backend.plugin)
     backend: Backend = info.obj(info.params.model_validate(spec.backend.params))
     return backend
+
+
+def build_shield(spec: AbstractionSpec) -> Shield | None:
+    """The spec's shield plugin, or None without a shield section."""
+    if spec.shield is None:
+        return None
+    info = reg.shields.get(spec.shield.plugin)
+    shield: Shield = info.obj(info.params.model_validate(spec.shield.params))
+    return shield
 
 
 def build_task(

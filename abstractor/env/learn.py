@@ -28,7 +28,7 @@ from abstractor.dynamics.train import (
     train,
     train_dir,
 )
-from abstractor.env.build import build_task, derived_plugins
+from abstractor.env.build import build_shield, build_task, derived_plugins
 from abstractor.env.nrd_provider import NRDProvider
 from abstractor.env.references import Segment, segments_from_dataset
 from abstractor.env.task_env import RslRlVecEnv, TaskEnv
@@ -82,7 +82,7 @@ def nrd_env(
     provider = NRDProvider(model, prep.projection, normalization, derived, tuple(spec.regimes), num_envs,
                            spec.sample_dt, context=spec.learner.nrd_context, device=device, mode=mode)  # fmt: skip
     task = build_task(spec, provider.layout, segments, num_envs, device=provider.device)
-    return TaskEnv(task, provider), segments
+    return TaskEnv(task, provider, build_shield(spec)), segments
 
 
 def learn(

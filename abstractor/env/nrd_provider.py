@@ -60,6 +60,7 @@ class NRDProvider(Provider):
         self.z = torch.zeros(num_envs, n, device=self.device)
         self.regime = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.failed = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self.ended = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self.derived = {
             name: torch.zeros(num_envs, len(p.outputs()), device=self.device)
             for name, (p, _) in derived.items()

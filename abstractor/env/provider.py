@@ -75,6 +75,8 @@ class Provider(abc.ABC):
         derived: Current derived outputs per entry. Shape: (num_envs, n_outputs).
         regime: Regime index per env. Shape: (num_envs,).
         failed: The system of an env diverged or went unstable since its reset. Shape: (num_envs,).
+        ended: The simulator ended the episode of an env (a contact, a joint limit), always False in
+            an NRD. Shape: (num_envs,).
     """
 
     layout: Layout
@@ -85,6 +87,7 @@ class Provider(abc.ABC):
     derived: dict[str, torch.Tensor]
     regime: torch.Tensor
     failed: torch.Tensor
+    ended: torch.Tensor
 
     @abc.abstractmethod
     def reset(self, env_ids: torch.Tensor, warm: WarmStart) -> None:
@@ -93,6 +96,17 @@ class Provider(abc.ABC):
     @abc.abstractmethod
     def step(self, action: torch.Tensor) -> None:
         """Advance every env by one model step holding `action` (shape (num_envs, n_action))."""
+
+    def release(self, env_ids: torch.Tensor) -> None:  # noqa: B027 - optional hook
+        """Envs `env_ids` are finished until their next reset: a provider may stop simulating them."""
+
+    def signal(self, name: str) -> torch.Tensor | None:
+        """A raw signal of the high-fidelity system (e.g. a contact count), or None where there is none.
+
+        Returns:
+            Shape: (num_envs,), or None (the default, and always in an NRD).
+        """
+        return None
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release resources."""

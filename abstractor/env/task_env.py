@@ -16,14 +16,25 @@ from abstractor.env.provider import Provider
 class TaskEnv:
     """Steps a provider under a task: action processing, action repeat, rewards, auto-reset.
 
+    An episode ends when the task terminates it, the provider's system fails (diverges) or ends it
+    (the simulator's own contact or limit checks), or the task truncates it.
+
     Args:
         task: The task (observations, reward, terminations, resets, action processing).
         provider: The dynamics (NRD or simulator).
-        shield: Optional safety filter of the model action.
+        shield: Optional safety filter of the model action. A task that `uses_shield` gets it and
+            applies it itself; otherwise each processed action is filtered here against the last one.
+        auto_reset: Restart finished envs at once (learning). Without it (transfer batteries) a
+            finished env is released to the provider and left alone until `reset_all`.
     """
 
-    def __init__(self, task: Task, provider: Provider, shield: Shield | None = None) -> None:
-        self.task, self.provider, self.shield = task, provider, shield
+    def __init__(
+        self, task: Task, provider: Provider, shield: Shield | None = None, auto_reset: bool = True
+    ) -> None:
+        self.task, self.provider, self.auto_reset = task, provider, auto_reset
+        self.shield = None if shield is not None and task.uses_shield else shield
+        if shield is not None and task.uses_shield:
+            task.attach_shield(shield)
         self.num_envs = provider.num_envs
         self.device = provider.device
         self.num_actions = task.n_actions
@@ -33,6 +44,7 @@ class TaskEnv:
         self.rewards = torch.zeros(self.num_envs, device=self.device)
         self.dones = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self.last_action = torch.zeros(self.num_envs, len(provider.layout.action), device=self.device)
+        self.finished = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self.total_steps = 0
         self.reset_all()
 
@@ -46,6 +58,9 @@ class TaskEnv:
         warm = self.task.reset(ids, self.provider)
         self.provider.reset(ids, warm)
         self.episode_length_buf[ids] = 0
+        self.finished[ids] = False
+        # The action that led into the warm-start state: the shield's first "current" setpoint.
+        self.last_action[ids] = warm.a[:, max(warm.a.shape[1] - 2, 0)].to(self.device, self.last_action.dtype)
 
     def step(
         self, raw: torch.Tensor
@@ -57,7 +72,8 @@ class TaskEnv:
 
         Returns:
             observations (num_envs, n_obs), rewards (num_envs,), terminated and truncated flags
-            (num_envs,), and extras with per-env "metrics".
+            (num_envs,), and extras with per-env "metrics" and the provider's "failed" and "ended"
+            flags of this step (before any reset).
         """
         action = self.task.process_action(raw.to(self.device))
         if self.shield is not None:
@@ -69,17 +85,24 @@ class TaskEnv:
         self.episode_length_buf += 1
         self.total_steps += 1
         self.rewards.copy_(self.task.reward(self.provider))
-        terminated = self.task.terminated(self.provider) | self.provider.failed
+        failed, ended = self.provider.failed.clone(), self.provider.ended.clone()
+        terminated = self.task.terminated(self.provider) | failed | ended
         truncated = (
             self.task.truncated() | (self.episode_length_buf >= self.max_episode_length)
         ) & ~terminated
         metrics = {k: v.clone() for k, v in self.task.metrics().items()}
-        done = terminated | truncated
+        done = (terminated | truncated) & ~self.finished
         self.dones.copy_(done)
         if done.any():
-            self._reset(done.nonzero().flatten())
+            ids = done.nonzero().flatten()
+            if self.auto_reset:
+                self._reset(ids)
+            else:
+                self.finished[ids] = True
+                self.provider.release(ids)
         self.obs.copy_(self.task.observe(self.provider))
-        return self.obs, self.rewards, terminated, truncated, {"metrics": metrics}
+        extras = {"metrics": metrics, "failed": failed, "ended": ended}
+        return self.obs, self.rewards, terminated, truncated, extras
 
 
 class GymVectorEnv:

@@ -1,16 +1,18 @@
 """The transfer stage: the learned policy, unchanged, in the high-fidelity simulator.
 
-Same task, same observation and action processing; only the provider differs (`BackendProvider`).
-Evaluation references are fresh rest-start recordings (never seen in training), `references_per_regime`
-per regime, held-out regimes included. Each env drives one reference once: the simulator is reset with
-the reference's scene seed, the reference's first commands are replayed to fill the history, then the
-policy drives until the reference ends (completed) or the task terminates the episode.
+Same task, same observation and action processing, same shield; only the provider differs
+(`BackendProvider`). Evaluation starts are fresh rest-start recordings (never seen in training),
+`references_per_regime` per regime, held-out regimes included, seeded by `transfer.seed`. Each env
+runs one episode: the simulator is reset with the start's scene seed, the start's first commands are
+replayed to fill the history, then the policy drives until the task truncates or terminates the
+episode, the simulator ends it (its own contact or limit checks) or it fails. What an episode and a
+battery show is the task's to say (`Task.summarize_episode`, `Task.summarize_battery`): tracking
+errors for a tracking task, success and closest approach for a goal task.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +22,7 @@ import torch
 from abstractor.dynamics.checkpoint import read_meta
 from abstractor.dynamics.train import selected_checkpoint, train_dir
 from abstractor.env.backend_provider import BackendProvider
-from abstractor.env.build import build_backend, build_task, derived_plugins
+from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
 from abstractor.env.learn import history_length, learn, learn_dir, reference_length
 from abstractor.env.references import Segment, record_references
 from abstractor.env.task_env import TaskEnv
@@ -41,7 +43,13 @@ def load_policy(policy_dir: Path) -> Any:
 
 
 def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: Path | None = None) -> Path:
-    """Evaluate the spec's policy in the backend; writes ``transfer.json`` in the policy directory."""
+    """Evaluate the spec's policy in the backend; writes ``transfer.json`` in the policy directory.
+
+    Each of the task's batteries (`Task.batteries`) runs one episode per env on fresh rest-start
+    recordings; `transfer.json` holds, per battery, every episode's summary and the battery's summary
+    table (`Task.summarize_episode`, `Task.summarize_battery`); its top-level "references" and
+    "summary" repeat the first battery.
+    """
     policy_dir = policy_dir or learn_dir(spec, runs_dir)
     if not (policy_dir / "policy.pt").is_file():
         learn(spec, runs_dir)
@@ -53,21 +61,36 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
     regimes = spec.transfer.regimes or tuple(spec.regimes)
     history = history_length(spec, int(meta.model_params.get("context", 16)))
     length = reference_length(spec)
-    segments: list[Segment] = []
+    starts: dict[str, list[Segment]] = {}
     for regime in regimes:
-        segments += record_references(spec, backend, projection, derived, regime,
-                                      spec.transfer.references_per_regime, length, history, spec.transfer.seed)  # fmt: skip
-    provider = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), len(segments))
-    task = build_task(spec, provider.layout, segments, len(segments), {"evaluation": True})
-    env = TaskEnv(task, provider)
+        starts[regime] = record_references(spec, backend, projection, derived, regime,
+                                           spec.transfer.references_per_regime, length, history, spec.transfer.seed)  # fmt: skip
+    evaluation: dict[str, object] = {"evaluation": True}
+    probe = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), 1)
+    batteries = build_task(spec, probe.layout, starts[regimes[0]][:1], 1, evaluation).batteries()
+    probe.close()
     policy = load_policy(policy_dir)
-    frames_dir = policy_dir / "frames"
-    results = run_battery(env, policy, segments, frames_dir)
-    summary = summarize(results, regimes)
-    out = policy_dir / "transfer.json"
-    out.write_text(json.dumps({"references": results, "summary": summary}, indent=2))
-    provider.close()
-    return out
+    out: dict[str, Any] = {"batteries": {}}
+    for k, battery in enumerate(batteries):
+        segments = [s for r in (battery.regimes or regimes) for s in starts[r]]
+        if battery.num_envs is not None:
+            segments = segments[: battery.num_envs]
+        provider = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), len(segments))
+        task = build_task(spec, provider.layout, segments, len(segments), {**evaluation, **battery.overrides})
+        env = TaskEnv(task, provider, build_shield(spec), auto_reset=False)
+        episodes = run_battery(env, policy, segments, policy_dir / "frames" if k == 0 else None)
+        provider.close()
+        out["batteries"][battery.name] = {
+            "episodes": episodes,
+            "summary": task.summarize_battery(battery.name, episodes),
+        }
+    first = next(iter(out["batteries"].values()))
+    out["references"], out["summary"] = first["episodes"], first["summary"]
+    path = policy_dir / "transfer.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(out, indent=2))
+    tmp.replace(path)
+    return path
 
 
 @torch.no_grad()
@@ -77,52 +100,52 @@ def run_battery(
     segments: list[Segment],
     frames_dir: Path | None = None,
 ) -> list[dict[str, Any]]:
-    """Drive every env through its first episode; per-reference errors and paths.
+    """Drive every env through one episode; each env's summary from its trace (`Task.trace`).
 
-    With `frames_dir`, the first reference of each regime is rendered at a quarter and two thirds of the episode
-    when the backend can render (headless: MUJOCO_GL=egl).
+    With `frames_dir`, the first env of each regime is rendered at a quarter and two thirds of the
+    episode when the backend can render (headless: MUJOCO_GL=egl).
     """
     frame_steps = (max(1, env.max_episode_length // 4), 2 * env.max_episode_length // 3)
     n = env.num_envs
     active = torch.ones(n, dtype=torch.bool)
-    errors: list[list[float]] = [[] for _ in range(n)]
-    yaw_errors: list[list[float]] = [[] for _ in range(n)]
-    paths: list[list[list[float]]] = [[] for _ in range(n)]
+    traces: list[dict[str, list[float]]] = [{} for _ in range(n)]
     status = ["completed"] * n
-    obs = env.obs.clone()
-    layout = env.provider.layout
-    ix, iy = layout.d("pose", "x"), layout.d("pose", "y")
+    obs = env.obs.clone()  # TaskEnv reset every env when it was built
+
+    def record(ids: list[int]) -> None:
+        values = {k: v.detach().double().cpu().numpy() for k, v in env.task.trace(env.provider).items()}
+        for i in ids:
+            for key, column in values.items():
+                traces[i].setdefault(key, []).append(float(column[i]))
+
+    record(list(range(n)))
     first_of_regime: dict[str, int] = {}
     for i, segment in enumerate(segments):
         first_of_regime.setdefault(segment.regime, i)
+    reasons = getattr(env.provider, "reason", [""] * n)
     for step in range(env.max_episode_length + 1):
         if not active.any():
             break
         if frames_dir is not None and step in frame_steps:
             _render(env, first_of_regime, active, frames_dir, step)
-        pose_before = env.provider.derived["pose"].clone()
         obs, _, terminated, truncated, extras = env.step(policy(obs.float()))
-        metrics = extras["metrics"]
-        for i in active.nonzero().flatten().tolist():
-            errors[i].append(float(metrics["position_error"][i]))
-            yaw_errors[i].append(float(metrics["yaw_error"][i]))
-            paths[i].append([float(pose_before[i, ix]), float(pose_before[i, iy])])
-            if bool(terminated[i]):
+        ids = active.nonzero().flatten().tolist()
+        record(ids)
+        for i in ids:
+            if bool(extras["failed"][i]):
+                status[i] = f"failed: {reasons[i]}" if reasons[i] else "failed"
+            elif bool(extras["ended"][i]):
+                status[i] = f"ended: {reasons[i]}"
+            elif bool(terminated[i]):
                 status[i] = "terminated"
             if bool(terminated[i]) or bool(truncated[i]):
                 active[i] = False
-    results = []
+    episodes = []
     for i, segment in enumerate(segments):
-        e = np.array(errors[i]) if errors[i] else np.array([math.nan])
-        yaw = np.array(yaw_errors[i]) if yaw_errors[i] else np.array([math.nan])
-        ref = segment.derived["pose"][segment.history - 1 :: env.task.action_repeat, [ix, iy]].tolist()
-        results.append({
-            "regime": segment.regime, "seed": segment.seed, "source": segment.source, "status": status[i],
-            "steps": len(errors[i]), "xy_rmse": float(np.sqrt(np.mean(e**2))), "mean_error": float(e.mean()),
-            "final_error": float(e[-1]), "yaw_rmse": float(np.sqrt(np.mean(yaw**2))),
-            "path": paths[i], "reference": ref,
-        })  # fmt: skip
-    return results
+        trace = {k: np.array(v) for k, v in traces[i].items()}
+        summary = env.task.summarize_episode(i, trace, status[i])
+        episodes.append({"regime": segment.regime, "seed": segment.seed, "source": segment.source, **summary})
+    return episodes
 
 
 def _render(env: TaskEnv, envs: dict[str, int], active: torch.Tensor, out: Path, step: int) -> None:
@@ -145,23 +168,3 @@ def _render(env: TaskEnv, envs: dict[str, int], active: torch.Tensor, out: Path,
         except Exception:  # rendering is best-effort: no GL context on this machine
             return
         matplotlib.image.imsave(out / f"{regime}_step{step:03d}.png", frame)
-
-
-def summarize(results: list[dict[str, Any]], regimes: tuple[str, ...]) -> dict[str, dict[str, float]]:
-    """Median / mean / IQR of XY RMSE per regime, and completed counts."""
-    out = {}
-    for regime in regimes:
-        rows = [r for r in results if r["regime"] == regime]
-        rmse = np.array([r["xy_rmse"] for r in rows])
-        q1, median, q3 = np.percentile(rmse, [25, 50, 75])
-        out[regime] = {
-            "references": len(rows),
-            "completed": sum(r["status"] == "completed" for r in rows),
-            "median_xy_rmse": float(median),
-            "mean_xy_rmse": float(rmse.mean()),
-            "iqr_low": float(q1),
-            "iqr_high": float(q3),
-            "median_yaw_rmse": float(np.median([r["yaw_rmse"] for r in rows])),
-            "median_final_error": float(np.median([r["final_error"] for r in rows])),
-        }
-    return out

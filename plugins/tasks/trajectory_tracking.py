@@ -49,7 +49,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
+import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -506,6 +509,56 @@ class TrajectoryTracking(Task):
             (self.action - self.action_mean) / self.action_scale,
         ]
         return torch.cat(parts, dim=1)
+
+    # ------------------------------------------------------------------------------------ transfer
+
+    def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
+        """XY RMSE, mean, final and yaw RMSE of the episode's errors; the driven path and the reference.
+
+        Row 0 of the trace (the reset) carries no error; the path is the pose before each policy step.
+        """
+        p = self.params
+        errors, yaw = trace["position_error"][1:], trace["yaw_error"][1:]
+        e = errors if len(errors) else np.array([math.nan])
+        y = yaw if len(yaw) else np.array([math.nan])
+        x_key, y_key = f"{p.pose}.x", f"{p.pose}.y"
+        path = np.stack([trace[x_key][:-1], trace[y_key][:-1]], axis=1) if len(errors) else np.zeros((0, 2))
+        segment = self.segments[env % len(self.segments)]
+        columns = self.pose_columns[:2]
+        reference = segment.derived[p.pose][segment.history - 1 :: self.action_repeat][:, columns]
+        return {
+            "status": status, "steps": len(errors), "xy_rmse": float(np.sqrt(np.mean(e**2))),
+            "mean_error": float(e.mean()), "final_error": float(e[-1]),
+            "yaw_rmse": float(np.sqrt(np.mean(y**2))), "path": path.tolist(), "reference": reference.tolist(),
+        }  # fmt: skip
+
+    def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+        """Per regime: references, completed, median / mean / IQR of XY RMSE, median yaw RMSE and final error."""
+        out: dict[str, dict[str, float]] = {}
+        for regime in dict.fromkeys(e["regime"] for e in episodes):
+            rows = [e for e in episodes if e["regime"] == regime]
+            rmse = np.array([r["xy_rmse"] for r in rows])
+            q1, median, q3 = np.percentile(rmse, [25, 50, 75])
+            out[regime] = {
+                "references": len(rows),
+                "completed": sum(r["status"] == "completed" for r in rows),
+                "median_xy_rmse": float(median),
+                "mean_xy_rmse": float(rmse.mean()),
+                "iqr_low": float(q1),
+                "iqr_high": float(q3),
+                "median_yaw_rmse": float(np.median([r["yaw_rmse"] for r in rows])),
+                "median_final_error": float(np.median([r["final_error"] for r in rows])),
+            }
+        return out
+
+    @classmethod
+    def figures(
+        cls, battery: str, episodes: list[dict[str, Any]], summary: dict[str, dict[str, float]], out: Path
+    ) -> list[Path]:
+        """Reference vs driven XY paths per regime and the median XY RMSE bars (with `transfer.csv`)."""
+        from abstractor.report.html import transfer_figures
+
+        return transfer_figures({"references": episodes, "summary": summary}, out)
 
     # ------------------------------------------------------------------------------------- helpers
 

@@ -62,6 +62,7 @@ class KinematicProvider(Provider):
         self.derived = {"pose": torch.zeros(num_envs, 3, dtype=torch.float64)}
         self.regime = torch.zeros(num_envs, dtype=torch.long)
         self.failed = torch.zeros(num_envs, dtype=torch.bool)
+        self.ended = torch.zeros(num_envs, dtype=torch.bool)
         self.roll_bias = torch.zeros(num_envs, dtype=torch.float64)
         self.x_bias = torch.zeros(num_envs, dtype=torch.float64)
         self.pose = PlanarPose(reg.NoParams(), DT)
