@@ -1,0 +1,98 @@
+# Case study II of the NRD paper, the vehicle half: the 3-D planar state of a skid-steered M113-class
+# tracked vehicle, driven to goal points 20-40 m away. The arm is held at home as mounted mass.
+name: tracked_vehicle
+description: >
+  M113-class tracked vehicle with a 4-DOF arm folded at home, on rigid flat ground. State: body-frame
+  velocities vx, vy and the yaw rate; action: skid steering, throttle, braking; pose integrated
+  analytically. Task: reach goals 20-40 m away at any bearing (10 Hz control over the 50 Hz model).
+backend:
+  plugin: mujoco.tracked
+  params: {vehicle: m113, physics_dt: 0.002}
+regimes:
+  flat:
+    backend: {mode: drive, terrain: flat}
+sample_dt: 0.02
+state:
+  - {name: vx, signal: chassis.vel_body.x}
+  - {name: vy, signal: chassis.vel_body.y}
+  - {name: wz, signal: chassis.ang_vel_body.z}
+action:
+  - {name: steering, signal: driver.steering}
+  - {name: throttle, signal: driver.throttle}
+  - {name: braking, signal: driver.braking}
+derived:
+  pose:
+    plugin: planar_pose
+    inputs: {vx: vx, vy: vy, yaw_rate: wz}
+    # In closed-loop transfer the pose is read from the simulator, not integrated.
+    truth: {x: chassis.pos.x, y: chassis.pos.y, yaw: chassis.yaw}
+collection:
+  excitation:
+    plugin: tracked_maneuvers
+    params: {duration_min_s: 12.0, duration_max_s: 16.0}
+  # CPU-sized default (the paper: 2,160 episodes, 1.4 M transitions).
+  episodes: {flat: 240}
+  # Recording starts almost at rest, so episode starts are slow warm-starts for the goal task.
+  warmup_s: 0.1
+  val_ratio: 0.15
+  seed: 0
+  workers: 2
+model:
+  # The paper's 3 layers / 4 heads / 96 wide (0.34 M parameters), with rotary positions and an
+  # 8-step attention window so that rollouts stream (receptive field 22 <= the 32-step training window).
+  plugin: causal_transformer
+  params: {n_layer: 3, n_head: 4, n_embd: 96, context: 32, position: rope, window: 8}
+training:
+  loss: mse
+  batch_size: 128
+  epochs: 10
+  batches_per_epoch: 300
+  warmup_steps: 300
+selection:
+  horizons_s: [5.0]
+  balance: {flat: 1.0}
+  episodes_per_regime: 12
+task:
+  plugin: planar_goal_reach
+  params: {action_repeat: 5, max_steps: 300}
+learner:
+  plugin: rsl_rl.ppo
+  # CPU-sized: 512 envs (the paper: 2,048 envs, 1,500 iterations, in `paper`).
+  num_envs: 512
+  # Many short windows: the goal task warm-starts only from those ending below 0.5 m/s.
+  references_per_regime: 400
+  params:
+    iterations: 300
+    num_steps_per_env: 32
+    learning_rate: 3.0e-4
+    desired_kl: 0.01
+    gamma: 0.995
+    num_learning_epochs: 5
+    num_mini_batches: 4
+    entropy_coef: 0.005
+    actor_hidden: [256, 128, 64]
+    critic_hidden: [256, 128, 64]
+transfer:
+  # The paper's battery: 100 goals from seed 12345, a fresh scene each, then the figure-8 course.
+  references_per_regime: 100
+  seed: 12345
+profiles:
+  smoke:
+    backend: {params: {settle_s: 0.3}}
+    collection:
+      excitation: {params: {duration_min_s: 3.0, duration_max_s: 3.0}}
+      episodes: {flat: 6}
+    model: {params: {n_layer: 1, n_head: 2, n_embd: 16, context: 8, window: 4}}
+    training: {epochs: 2, batches_per_epoch: 5, warmup_steps: 2, batch_size: 8}
+    selection: {horizons_s: [1.0], episodes_per_regime: 1}
+    task: {params: {max_steps: 20, distance: [3.0, 5.0], max_start_speed: 5.0}}
+    learner:
+      num_envs: 8
+      references_per_regime: 8
+      params: {iterations: 2, num_steps_per_env: 8, actor_hidden: [32], critic_hidden: [32], num_mini_batches: 2}
+    transfer: {references_per_regime: 2}
+  paper:
+    collection: {episodes: {flat: 2160}, workers: 16}
+    model: {params: {n_layer: 3, n_head: 4, n_embd: 96, context: 16, position: learned, window: null}}
+    training: {epochs: 40, batches_per_epoch: 1500, warmup_steps: 1000, batch_size: 256}
+    learner: {num_envs: 2048, nrd_context: 16, params: {iterations: 1500}}

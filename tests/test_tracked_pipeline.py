@@ -1,0 +1,40 @@
+"""`abstractor run` end to end at the smoke profiles of the tracked-vehicle specs (CI runs both)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from abstractor.cli.main import app
+from abstractor.env.learn import learn_dir
+from abstractor.spec import load_spec
+from tests.conftest import ROOT
+
+
+def run_smoke(spec_name: str, runs: str) -> str:
+    spec = ROOT / "specs" / spec_name
+    result = CliRunner().invoke(app, ["run", str(spec), "-p", "smoke", "--runs-dir", runs])
+    assert result.exit_code == 0, result.output
+    return result.stdout
+
+
+def test_tracked_vehicle_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
+    output = run_smoke("tracked_vehicle.yaml", str(tmp_path))
+    assert "closed-loop transfer, goals" in output and "closed-loop transfer, figure8" in output
+    spec = load_spec(ROOT / "specs" / "tracked_vehicle.yaml", "smoke")
+    transfer = json.loads((learn_dir(spec, tmp_path) / "transfer.json").read_text())
+    goals, figure8 = transfer["batteries"]["goals"], transfer["batteries"]["figure8"]
+    assert len(goals["episodes"]) == 2 and goals["summary"]["flat"]["goals"] == 2
+    assert len(figure8["episodes"]) == 1
+    for episode in goals["episodes"]:
+        # Closest approach: the minimum over the trace, read from the simulator's pose.
+        assert (
+            np.isfinite(episode["closest_approach"])
+            and episode["closest_approach"] <= episode["final_distance"]
+        )
+        assert len(episode["path"]) == episode["steps"] + 1
+    page = next(tmp_path.glob("tracked_vehicle/report-*/report.html")).read_text()
+    assert "transfer_goals_paths.png" in page and "transfer_figure8_paths.png" in page
