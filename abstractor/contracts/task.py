@@ -2,6 +2,10 @@
 
 A task is written once on named channels (`Layout`) and serves both dynamics providers: during
 learning the provider is the frozen NRD, in transfer the simulator. It never sees which one it has.
+
+Every task's params include `evaluation: bool` and `seed: int`: the transfer stage builds its
+batteries with `evaluation: true` (each env's episode a deterministic function of its index and the
+seed) and `seed: <transfer.seed>`.
 """
 
 from __future__ import annotations

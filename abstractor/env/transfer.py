@@ -65,7 +65,8 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
     for regime in regimes:
         starts[regime] = record_references(spec, backend, projection, derived, regime,
                                            spec.transfer.references_per_regime, length, history, spec.transfer.seed)  # fmt: skip
-    evaluation: dict[str, object] = {"evaluation": True}
+    # Every task's evaluation params: deterministic per env, seeded by the battery's seed.
+    evaluation: dict[str, object] = {"evaluation": True, "seed": spec.transfer.seed}
     probe = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), 1)
     batteries = build_task(spec, probe.layout, starts[regimes[0]][:1], 1, evaluation).batteries()
     probe.close()
