@@ -90,10 +90,18 @@ learner:
 transfer:
   references_per_regime: 20
 search:
+  # The paper's ablations as one search: with/without the Fz block, with/without the wheel-speed block,
+  # with/without the terrain context, two history lengths: 2 x 2 x 2 x 2 = 16 candidates, each trained once
+  # (grid; the first value of each dimension is the spec's own candidate, trial 0). Candidates whose
+  # open-loop score S is within 1.5x of the best so far also learn a policy and transfer.
   groups:
     normal_forces: [Fz_fl, Fz_fr, Fz_rl, Fz_rr]
     wheel_speeds: [w_fl, w_fr, w_rl, w_rr]
   context: [true, false]
+  history: [32, 16]
+  n_trials: 16
+  level3_factor: 1.5
+  transfer_metric: {column: median_xy_rmse}
 profiles:
   smoke:
     backend: {params: {settle_s: 0.5}}
@@ -112,6 +120,7 @@ profiles:
       references_per_regime: 2
       params: {iterations: 2, num_steps_per_env: 8, actor_hidden: [32], critic_hidden: [32], num_mini_batches: 2}
     transfer: {references_per_regime: 2}
+    search: {history: [8, 4], n_trials: 4}
   paper:
     # The paper's dataset sizes (82k flat / 2k soil episodes) and training budget; needs a cluster-sized collection.
     collection: {episodes: {flat: 82000, soft: 2000, bumpy: 20}, workers: 16}
@@ -119,3 +128,4 @@ profiles:
       params: {n_layer: 8, n_head: 8, n_embd: 256, context: 128, head_hidden: 256, position: learned}
     training: {epochs: 80, batches_per_epoch: 2000, warmup_steps: 1000}
     learner: {num_envs: 2048, nrd_context: 16, params: {iterations: 1000, num_mini_batches: 8}}
+    search: {history: [128, 64]}

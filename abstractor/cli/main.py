@@ -12,7 +12,7 @@ if not os.environ.get("DISPLAY"):
 import typer
 
 from abstractor import __version__
-from abstractor.cli import bench, collect, plugins, policy, spec, train
+from abstractor.cli import bench, collect, plugins, policy, search, spec, train
 from abstractor.cli.common import state
 from abstractor.cli.render import render
 
@@ -32,6 +32,7 @@ app.command("learn")(policy.learn_command)
 app.command("transfer")(policy.transfer_command)
 app.command("run")(policy.run_command)
 app.command("bench")(bench.bench_command)
+app.command("search")(search.search_command)
 
 
 def _version(value: bool) -> None:

@@ -118,6 +118,9 @@ def collect(
     key = collection_key(spec)
     path = dataset_path(spec, runs_dir)
     plan = episode_plan(collection)
+    done = _complete_without_lock(path, key, spec, started)
+    if done is not None:
+        return done
     with _locked(path.parent):
         writer = DatasetWriter(path)
         attrs = root_attrs(spec, key)
@@ -172,6 +175,31 @@ def collect(
         summary = {"transitions": sum(record.length - 1 for record in records), "discarded": discarded}
         writer.finish(records, {**attrs, "complete": True, "summary": summary})
         return _report(path, key, False, len(missing), records, discarded, started)
+
+
+def _complete_without_lock(
+    path: Path, key: str, spec: AbstractionSpec, started: float
+) -> CollectionReport | None:
+    """The report of a complete dataset of this key, read without the writer's lock, or None.
+
+    Concurrent readers (search workers, a training next to a collection) must not be refused just because
+    another process is checking the same finished dataset; anything short of a complete, matching
+    dataset goes through the locked path and its checks.
+    """
+    if not path.is_dir():
+        return None
+    try:
+        stored = read_root(path)
+        if not stored.get("complete") or stored.get("collection_key") != key:
+            return None
+        attrs = root_attrs(spec, key)
+        if (stored["signals"], stored["commands"]) != (attrs["signals"], attrs["commands"]):
+            return None
+        records = read_index(path, stored["episodes"])
+        discarded = stored["summary"]["discarded"]
+    except Exception:  # a half-written root or index: the locked path decides
+        return None
+    return _report(path, key, True, 0, records, discarded, started)
 
 
 def _count(state: CollectionProgress, regime: str, discarded: int) -> None:

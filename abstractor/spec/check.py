@@ -342,10 +342,42 @@ class _CrossChecker:
                 f"no derived output '{trajectory}'{did_you_mean(trajectory, self.spec.derived)}",
             )
         if self.spec.search is not None:
-            for group, members in self.spec.search.groups.items():
-                for i, member in enumerate(members):
-                    if member not in state_names:
+            self.check_search(state_names)
+
+    def check_search(self, state_names: set[str]) -> None:
+        search = self.spec.search
+        assert search is not None
+        owner: dict[str, str] = {}
+        for group, members in search.groups.items():
+            for i, member in enumerate(members):
+                if member not in state_names:
+                    self.error(
+                        ("search", "groups", group, i),
+                        f"unknown state channel '{member}'{did_you_mean(member, state_names)}",
+                    )
+                elif member in owner:
+                    self.error(
+                        ("search", "groups", group, i),
+                        f"state channel '{member}' is already in group '{owner[member]}'",
+                    )
+                owner.setdefault(member, group)
+        if search.min_groups_kept > len(search.groups):
+            self.error(
+                ("search", "min_groups_kept"),
+                f"only {len(search.groups)} optional groups are declared, fewer than {search.min_groups_kept}",
+            )
+        for field, values in (("context", search.context), ("history", search.history)):
+            if len(set(values)) != len(values):
+                self.error(("search", field), "candidate values must be unique")
+        if False in search.context and not self.spec.context:
+            self.error(("search", "context"), "the spec has no context variables to leave out")
+        for name, options in search.alternatives.items():
+            if not options:
+                self.error(("search", "alternatives", name), "an alternative needs at least one option")
+            for option, body in options.items():
+                for i, channel in enumerate(body.drop):
+                    if channel not in state_names:
                         self.error(
-                            ("search", "groups", group, i),
-                            f"unknown state channel '{member}'{did_you_mean(member, state_names)}",
+                            ("search", "alternatives", name, option, "drop", i),
+                            f"unknown state channel '{channel}'{did_you_mean(channel, state_names)}",
                         )

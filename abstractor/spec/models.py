@@ -228,24 +228,110 @@ class Transfer(StrictModel):
     seed: int = Field(default=12345, description="Seed of the evaluation battery.")
 
 
+class SearchOption(StrictModel):
+    """One option of an alternative: how a candidate that takes it differs from the spec."""
+
+    drop: tuple[str, ...] = Field(
+        default=(), description="State channels the option removes (e.g. q when it is integrated from q̇)."
+    )
+    overrides: dict[str, Any] = Field(
+        default_factory=dict,
+        description="dotted.key -> value, applied like `-o dotted.key=value` (e.g. a derived output that "
+        "replaces the dropped channels).",
+    )
+
+
+class TransferMetric(StrictModel):
+    """The closed-loop number a level-3 trial is ranked by, read from its `transfer.json`."""
+
+    column: str = Field(description="Column of the battery's summary table, e.g. median_xy_rmse.")
+    battery: str | None = Field(default=None, description="Transfer battery; default: the task's first.")
+    groups: tuple[str, ...] = Field(
+        default=(), description="Rows (e.g. regimes) averaged into the metric; empty means every row."
+    )
+    direction: Literal["minimize", "maximize"] = Field(
+        default="minimize", description="Whether lower (an error) or higher (a success rate) is better."
+    )
+
+
 class Search(StrictModel):
-    """The candidate space of `abstractor search`."""
+    """The candidate space of `abstractor search` and how its trials are evaluated.
+
+    A candidate keeps or drops each group, feeds the context or not, and takes one history length,
+    one model size and one option of each alternative. A trial trains the candidate (level 1 one-step
+    loss and level 2 open-loop score S come out of training), and only candidates whose S is within
+    `level3_factor` of the best S so far climb to level 3 (policy learning in the NRD and transfer).
+    """
 
     groups: dict[Identifier, tuple[str, ...]] = Field(
         default_factory=dict, description="Optional channel groups: each is kept or dropped as a whole."
+    )
+    min_groups_kept: Annotated[int, Field(ge=0)] = Field(
+        default=0, description="Constraint: candidates keep at least this many of the optional groups."
+    )
+    max_state_dim: PositiveInt | None = Field(
+        default=None, description="Constraint: candidates have at most this many state channels."
     )
     context: tuple[bool, ...] = Field(
         default=(True,), min_length=1, description="Whether the context code is fed to the model."
     )
     history: tuple[PositiveInt, ...] = Field(
-        default=(), description="Candidate model context lengths; empty keeps the model's."
+        default=(),
+        description="Candidate model context lengths (model.params.context: training window and rollout "
+        "seed); empty keeps the model's.",
     )
     model_sizes: dict[Identifier, dict[str, Any]] = Field(
         default_factory=dict, description="Named overrides of the model params to choose from."
     )
-    n_trials: PositiveInt = Field(default=20, description="Trials per search worker.")
+    alternatives: dict[Identifier, dict[Identifier, SearchOption]] = Field(
+        default_factory=dict,
+        description="Named choices between ways to provide a quantity (e.g. q learned or integrated from "
+        "q̇): option name -> what it changes; a candidate takes one option of each.",
+    )
+    training: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Overrides of the training section for search trials and deletion tests (a cheaper "
+        "budget, e.g. {epochs: 4}); the best spec is written with the spec's own training.",
+    )
+    max_level: Literal[2, 3] = Field(
+        default=3, description="Highest level a trial climbs: 2 open-loop rollout, 3 closed-loop transfer."
+    )
+    level3_factor: Annotated[float, Field(ge=1)] = Field(
+        default=1.5,
+        description="Gate of level 3: a candidate learns a policy and transfers only if its score S is at "
+        "most this factor times the best S of the study so far.",
+    )
+    transfer_metric: TransferMetric | None = Field(
+        default=None, description="What level 3 is ranked by; required for level 3 to run."
+    )
+    deletion_level: Literal[2, 3] = Field(
+        default=2,
+        description="Level of the deletion tests of the best candidate's groups (3 only when it reached 3).",
+    )
+    sampler: Literal["grid", "tpe", "nsga2", "random"] = Field(
+        default="grid",
+        description="grid: every feasible candidate once, the spec's own candidate first, then in a seeded "
+        "order by trial number (exact with any number of workers); tpe / nsga2 / random: Optuna's samplers.",
+    )
+    seed: int = Field(default=0, description="Seed of the candidate order or of the sampler.")
+    n_trials: PositiveInt = Field(
+        default=20,
+        description="Trials of the study in total, whatever the number of workers: each worker takes "
+        "trials until the study holds this many (a retried stale trial counts once).",
+    )
     storage: str | None = Field(
-        default=None, description="Optuna storage URL; defaults to a file in the run directory."
+        default=None,
+        description="Optuna storage URL (postgresql://user@host/db for many workers on many machines); "
+        "default: an SQLite file in the search directory.",
+    )
+    heartbeat_s: PositiveInt = Field(default=30, description="Seconds between heartbeats of a running trial.")
+    grace_s: PositiveInt | None = Field(
+        default=None,
+        description="A running trial without a heartbeat for this long is failed and retried (its worker "
+        "died); default: three heartbeats.",
+    )
+    max_retry: Annotated[int, Field(ge=0)] = Field(
+        default=2, description="Retries of a trial whose worker died, before it stays failed."
     )
 
 

@@ -122,7 +122,7 @@ def test_pursuit_reaches_every_goal_and_the_bonus_is_paid() -> None:
     arrived = torch.zeros(6, dtype=torch.bool)
     at_arrival = torch.full((6,), math.inf, dtype=torch.float64)
     for _ in range(200):
-        obs, reward, terminated, _, extras = env.step(pursuit(task, obs))
+        obs, reward, _, _, extras = env.step(pursuit(task, obs))
         returns += reward * ~arrived
         now = (extras["metrics"]["arrived"] > 0) & ~arrived
         at_arrival[now] = extras["metrics"]["distance"][now].double()
@@ -217,4 +217,4 @@ def test_bad_setups_are_reported() -> None:
     assert math.isclose(
         kinematic_step(torch.zeros(1, 5), torch.zeros(1, 3), torch.tensor([0]))[0, 0].item(), 0.0
     )
-    assert ACTION == LAYOUT.action
+    assert LAYOUT.action == ACTION

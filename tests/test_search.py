@@ -1,0 +1,372 @@
+"""`abstractor search` on the HMMWV smoke profile: end to end, two workers on a real PostgreSQL server,
+crashed trials and a worker killed with SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import optuna
+import pytest
+from optuna.trial import TrialState
+from typer.testing import CliRunner
+
+from abstractor.cli.main import app
+from abstractor.data import collect, collection_key
+from abstractor.dynamics.train import train_key
+from abstractor.search import SearchSpace, SpecSource, search_dir
+from abstractor.search.hierarchy import transfer_value
+from abstractor.search.space import compile_candidate
+from abstractor.search.study import counted, is_surplus, requeue
+from abstractor.search.worker import Worker
+from abstractor.spec import SpecError, load_spec
+from abstractor.spec.models import TransferMetric
+from tests.conftest import ROOT
+
+SPEC = ROOT / "specs" / "hmmwv.yaml"
+SMOKE = SpecSource(SPEC, "smoke")
+ABSTRACTOR = [sys.executable, "-m", "abstractor"]
+FZ = ["Fz_fl", "Fz_fr", "Fz_rl", "Fz_rr"]
+WHEELS = ["w_fl", "w_fr", "w_rl", "w_rr"]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A runs directory holding the smoke dataset that every candidate trains on."""
+    runs = tmp_path_factory.mktemp("search-runs")
+    collect(load_spec(SPEC, "smoke"), runs)
+    return runs
+
+
+def copy_dataset(dataset: Path, to: Path) -> Path:
+    """A fresh runs directory with the collected dataset only (no trained candidate)."""
+    for data in (dataset / "hmmwv").glob("data-*"):
+        shutil.copytree(data, to / "hmmwv" / data.name)
+    return to
+
+
+def load_study(runs: Path, name: str | None = None, storage: str | None = None) -> optuna.Study:
+    spec = load_spec(SPEC, "smoke")
+    url = storage or f"sqlite:///{search_dir(spec, runs) / 'study.db'}"
+    names = optuna.get_all_study_names(url)
+    return optuna.load_study(study_name=name or names[0], storage=url)
+
+
+# --------------------------------------------------------------------------- the space, no training
+
+
+def test_candidates_compile_into_specs_that_share_one_dataset() -> None:
+    base = SMOKE.load()
+    space = SearchSpace.of(base)
+    assert [d.name for d in space.dimensions] == [
+        "group.normal_forces",
+        "group.wheel_speeds",
+        "context",
+        "history",
+    ]
+    grid = space.grid()
+    assert len(grid) == space.size == 16 and grid[0] == space.base()
+    specs = [compile_candidate(SMOKE, space, params, budget=True) for params in grid]
+    # One dataset for every candidate: collection does not depend on state, action or context.
+    assert {collection_key(s) for s in specs} == {collection_key(base)}
+    assert len({train_key(s) for s in specs}) == 16
+    own = specs[0]
+    assert [c.name for c in own.state] == [c.name for c in base.state] and own.context == base.context
+    assert train_key(own) == train_key(base)
+    small = compile_candidate(SMOKE, space, {**space.base(), "group.normal_forces": False, "context": False,
+                                             "history": 4}, budget=True)  # fmt: skip
+    assert [c.name for c in small.state] == [c.name for c in base.state if c.name not in FZ]
+    assert small.context == {} and all(r.context == {} for r in small.regimes.values())
+    assert small.model is not None and small.model.params["context"] == 4 and small.search is None
+
+
+def test_constraints_and_bad_search_sections() -> None:
+    space = SearchSpace.of(SMOKE.load(["search.min_groups_kept=1"]))
+    assert len(space.grid()) == 12
+    assert "fewer than search.min_groups_kept=1" in (
+        space.violation({**space.base(), "group.normal_forces": False, "group.wheel_speeds": False}) or ""
+    )
+    bad = {
+        "search.groups={a: [vx, nope]}": "search.groups.a[1]: unknown state channel 'nope'",
+        "search.groups={a: [vx], b: [vx]}": "state channel 'vx' is already in group 'a'",
+        "search.min_groups_kept=3": "only 2 optional groups are declared, fewer than 3",
+        "search.history=[4, 4]": "search.history: candidate values must be unique",
+        "search.sampler=annealing": "search.sampler",
+    }
+    for override, message in bad.items():
+        with pytest.raises(SpecError) as info:
+            load_spec(SPEC, "smoke", [override])
+        assert message in str(info.value), override
+    with pytest.raises(SpecError, match="no context variables to leave out"):
+        load_spec(
+            SPEC, "smoke", ["context={}", *[f"regimes.{r}.context={{}}" for r in ("flat", "soft", "bumpy")]]
+        )
+
+
+def test_cli_refuses_bad_input_in_one_sentence(tmp_path: Path) -> None:
+    cases = {
+        ("-o", "search=null"): "spec 'hmmwv' has no search section",
+        ("--storage", "nowhere"): "is not a database URL",
+        ("--study", "a b"): "--study 'a b' must be",
+        (
+            "-o",
+            "search.model_sizes={a: {n_head: 2}, b: {bogus: 1}}",
+        ): "is not a valid spec: model.params.bogus",
+    }
+    for args, message in cases.items():
+        result = CliRunner().invoke(
+            app, ["search", str(SPEC), "-p", "smoke", "--runs-dir", str(tmp_path), *args]
+        )
+        assert result.exit_code == 2, result.output
+        assert message in result.output and "Traceback" not in result.output
+
+
+def test_budget_counts_retries_once_and_marks_surplus() -> None:
+    study = optuna.create_study(directions=["minimize"] * 3)
+    dist = {"x": optuna.distributions.CategoricalDistribution((1, 2))}
+    add = study.add_trial
+    add(optuna.create_trial(state=TrialState.COMPLETE, params={"x": 1}, distributions=dist, values=[1, 1, 1]))
+    add(optuna.create_trial(state=TrialState.FAIL, params={"x": 2}, distributions=dist))
+    add(optuna.create_trial(state=TrialState.WAITING, params={"x": 2}, distributions=dist,
+                            system_attrs={"failed_trial": 1, "retry_history": [1]}))  # fmt: skip
+    add(
+        optuna.create_trial(
+            state=TrialState.PRUNED, params={"x": 1}, distributions=dist, user_attrs={"surplus": True}
+        )
+    )
+    trials = study.get_trials()
+    assert [t.number for t in counted(trials)] == [0, 2]
+    assert not is_surplus(trials, 2, 2) and is_surplus(trials, 3, 2) and is_surplus(trials, 4, 2)
+
+
+def test_an_interrupted_trial_is_queued_again() -> None:
+    study = optuna.create_study(directions=["minimize"] * 3)
+    trial = study.ask()
+    trial.suggest_categorical("history", (8, 4))
+    requeue(study, trial)  # what a worker does on Ctrl-C, before the trial is failed
+    study.tell(trial, state=TrialState.FAIL)
+    trials = study.get_trials()
+    assert [t.state for t in trials] == [TrialState.FAIL, TrialState.WAITING]
+    assert trials[1].params == trials[0].params and [t.number for t in counted(trials)] == [1]
+
+
+def test_gate_and_transfer_metric() -> None:
+    study = optuna.create_study(directions=["minimize"] * 3)
+    worker = Worker(
+        SMOKE, SearchSpace.of(SMOKE.load(["search.transfer_metric=null"])), Path("unused"), study, 4
+    )
+    spec = SMOKE.load()
+    assert worker.gate(spec, 0.3) == (False, "level 3 off (no search.transfer_metric)")
+    worker.space = SearchSpace.of(SMOKE.load(["search.transfer_metric={column: median_xy_rmse}"]))
+    assert worker.gate(spec, 0.3)[0]  # the first trial is the best so far
+    dist = {"x": optuna.distributions.CategoricalDistribution((1,))}
+    study.add_trial(optuna.create_trial(state=TrialState.COMPLETE, params={"x": 1}, distributions=dist,
+                                        values=[0.1, 1, 1]))  # fmt: skip
+    assert worker.gate(spec, 0.15) == (True, "passed: S 0.15 <= 1.5 x best 0.1")
+    assert worker.gate(spec, 0.2) == (False, "stopped at level 2: S 0.2 > 1.5 x best 0.1")
+    data = {
+        "batteries": {
+            "references": {"summary": {"flat": {"median_xy_rmse": 0.2}, "soft": {"median_xy_rmse": 0.4}}}
+        }
+    }
+    value, rows, battery = transfer_value(data, TransferMetric(column="median_xy_rmse"))
+    assert value == pytest.approx(0.3) and rows == {"flat": 0.2, "soft": 0.4} and battery == "references"
+    from abstractor.errors import UsageError
+
+    with pytest.raises(UsageError, match="no column 'success' \\(columns: median_xy_rmse\\)"):
+        transfer_value(data, TransferMetric(column="success"))
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def test_smoke_search_end_to_end(dataset: Path) -> None:
+    """The CI smoke search: 3 trials, level 3 for the best-so-far, ranking, best spec, deletion table, plots."""
+    args = ["search", str(SPEC), "-p", "smoke", "--runs-dir", str(dataset), "--n-trials", "3",
+            "-o", "search.level3_factor=1.0"]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    out = result.output
+    assert "ranking" in out and "deletion tests of the best candidate" in out and "optuna-dashboard" in out
+    study = load_study(dataset)
+    trials = study.get_trials()
+    assert [t.number for t in trials] == [0, 1, 2] and all(t.state == TrialState.COMPLETE for t in trials)
+    space = SearchSpace.of(SMOKE.load())
+    assert trials[0].params == space.base()
+    assert len({tuple(sorted(t.params.items())) for t in trials}) == 3  # the grid never repeats
+    for t in trials:
+        level2 = t.user_attrs["level2"]
+        dropped = [g for g in ("normal_forces", "wheel_speeds") if not t.params[f"group.{g}"]]
+        assert t.values[0] == level2["score"] and math.isfinite(t.values[0]) and t.values[1] > 0
+        assert t.values[2] == 15 - 4 * len(dropped) == level2["state_dim"]
+        assert set(level2["err_per_distance"]) == {"flat", "soft"}
+        # Level 3 ran exactly for the trials whose S was the best so far (factor 1.0).
+        best_before = min([u.values[0] for u in trials if u.number < t.number], default=math.inf)
+        assert (t.user_attrs["level"] == 3) == (t.values[0] <= best_before)
+        assert t.user_attrs["gate"].startswith(
+            "passed" if t.user_attrs["level"] == 3 else "stopped at level 2"
+        )
+        if t.user_attrs["level"] == 3:
+            level3 = t.user_attrs["level3"]
+            assert set(level3["rows"]) == {"flat", "soft", "bumpy"} and math.isfinite(level3["value"])
+    summary_dir = search_dir(SMOKE.load(), dataset) / study.study_name
+    summary = json.loads((summary_dir / "summary.json").read_text())
+    fronts = [r["front"] for r in summary["ranking"]]
+    assert fronts == sorted(fronts) and fronts[0] == 1
+    best = summary["best"]
+    # The best spec is a full spec: it loads, has the best candidate's channels and the spec's own training.
+    best_spec = load_spec(summary_dir / "best.yaml")
+    kept = [c.name for c in SMOKE.load().state if c.name not in space.dropped_channels(best["params"])]
+    assert [c.name for c in best_spec.state] == kept and best_spec.search is None
+    assert best_spec.training == SMOKE.load().training and best_spec.name == "hmmwv"
+    # Deletion table: one row per kept group of the best candidate, and one without its context.
+    deletion = json.loads((summary_dir / "deletion.json").read_text())
+    expected = [*space.kept_groups(best["params"]), *(["context"] if best["params"]["context"] else [])]
+    assert [row["deleted"] for row in deletion] == ["", *expected]
+    for row in deletion[1:]:
+        assert (
+            not row["error"]
+            and math.isfinite(row["metrics"]["score"])
+            and row["candidate"] != best["candidate"]
+        )
+        assert row["state_dim"] == best["state_dim"] - (4 if row["deleted"] != "context" else 0)
+        assert row["deleted"] in out
+    for name in ("pareto.png", "history.png", "importances.png"):
+        assert (summary_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert (summary_dir / "report.html").is_file() and len(
+        (summary_dir / "trials.csv").read_text().splitlines()
+    ) == 4
+
+    # The budget is the study's: asking for 4 trials adds exactly one; nothing measured is measured again.
+    again = CliRunner().invoke(app, [*args[:7], "4", "-o", "search.max_level=2", "--no-deletion"])
+    assert again.exit_code == 0, again.output
+    trials = load_study(dataset).get_trials()
+    assert [t.number for t in trials] == [0, 1, 2, 3] and trials[3].user_attrs["level"] == 2
+    assert trials[3].user_attrs["gate"] == "level 3 off (search.max_level 2)"
+
+
+@pytest.fixture(scope="module")
+def postgres() -> Iterator[str]:
+    """A throwaway PostgreSQL server on a free port of 127.0.0.1 (trust auth); its URL."""
+    bins = sorted(Path("/usr/lib/postgresql").glob("*/bin"), key=lambda p: int(p.parent.name))
+    if not bins or not (bins[-1] / "initdb").is_file() or not (bins[-1] / "pg_ctl").is_file():
+        pytest.skip("PostgreSQL server binaries are missing (apt-get install postgresql)")
+    bindir = bins[-1]
+    root = Path(tempfile.mkdtemp(prefix="abstractor-pg-"))
+    as_user: list[str] = []
+    if os.geteuid() == 0:  # the server refuses to run as root
+        shutil.chown(root, "postgres", "postgres")
+        as_user = ["runuser", "-u", "postgres", "--"]
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    data = root / "data"
+    run = dict(check=True, capture_output=True, text=True)
+    subprocess.run([*as_user, str(bindir / "initdb"), "-D", str(data), "-A", "trust", "-U", "postgres",
+                    "--no-sync", "-E", "UTF8"], **run)  # fmt: skip
+    options = f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync=off -c max_connections=100"
+    subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-o", options, "-l", str(root / "log"),
+                    "-w", "start"], **run)  # fmt: skip
+    try:
+        yield f"postgresql://postgres@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop"],
+                       capture_output=True)  # fmt: skip
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def worker_command(runs: Path, *extra: str) -> list[str]:
+    return [*ABSTRACTOR, "search", str(SPEC), "-p", "smoke", "--runs-dir", str(runs), "--no-deletion",
+            "-o", "search.max_level=2", *extra]  # fmt: skip
+
+
+def test_two_workers_share_one_postgresql_study(dataset: Path, postgres: str, tmp_path: Path) -> None:
+    runs = copy_dataset(dataset, tmp_path / "runs")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = worker_command(runs, "--storage", postgres, "--study", "two-workers", "--n-trials", "4")
+    workers = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+               for _ in range(2)]  # fmt: skip
+    outputs = [w.communicate(timeout=600)[0] for w in workers]
+    for w, output in zip(workers, outputs, strict=True):
+        assert w.returncode == 0, output
+    shared = optuna.load_study(study_name="two-workers", storage=postgres).get_trials()
+    numbers = [t.number for t in shared]
+    assert sorted(numbers) == list(range(len(numbers))) and len(set(numbers)) == len(numbers)
+    assert all(t.state == TrialState.COMPLETE for t in counted(shared)) and len(counted(shared)) == 4
+    assert not [t for t in shared if t.state in (TrialState.RUNNING, TrialState.WAITING)]
+    # Each worker waited for the study to be complete and printed all of it.
+    for output in outputs:
+        assert "trials: 4 complete" in output and "ranking" in output, output
+    single = subprocess.run(worker_command(runs, "--storage", postgres, "--study", "one-worker", "--n-trials", "4"),
+                            capture_output=True, text=True, env=env)  # fmt: skip
+    assert single.returncode == 0, single.stdout + single.stderr
+    alone = optuna.load_study(study_name="one-worker", storage=postgres).get_trials()
+    assert len(counted(alone)) == len(counted(shared)) == 4
+    assert {t.number: t.params for t in counted(alone)} == {t.number: t.params for t in counted(shared)}
+
+
+def test_failed_trials_are_recorded_and_the_study_goes_on(dataset: Path) -> None:
+    # Two candidates: the spec's own, and one whose learning rate makes training diverge (NaN loss).
+    args = ["search", str(SPEC), "-p", "smoke", "--runs-dir", str(dataset), "--no-deletion", "--study", "crash",
+            "-o", "search.groups={}", "-o", "search.context=[true]", "-o", "search.history=[]", "-o", "search.max_level=2",
+            "-o", "search.alternatives={lr: {spec: {}, diverge: {overrides: {training.lr: 1.0e+30}}}}"]  # fmt: skip
+    result = CliRunner().invoke(app, [*args, "--n-trials", "2"])
+    assert result.exit_code == 0, result.output
+    trials = load_study_named(dataset, "crash", args)
+    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.FAIL]
+    assert trials[1].params == {"alt.lr": "diverge"} and "training diverged" in trials[1].user_attrs["error"]
+    assert "trial 1 FAIL: UsageError: training diverged" in result.output and "1 fail" in result.output
+
+
+def load_study_named(runs: Path, name: str, args: list[str]) -> list[optuna.trial.FrozenTrial]:
+    overrides = [args[i + 1] for i, a in enumerate(args) if a == "-o"]
+    spec = load_spec(SPEC, "smoke", overrides)
+    url = f"sqlite:///{search_dir(spec, runs) / 'study.db'}"
+    return optuna.load_study(study_name=name, storage=url).get_trials()
+
+
+def test_a_killed_worker_loses_nothing_and_its_trial_is_retried(dataset: Path, tmp_path: Path) -> None:
+    runs = copy_dataset(dataset, tmp_path / "runs")
+    overrides = ["search.groups={}", "search.history=[]", "search.heartbeat_s=1", "search.grace_s=2",
+                 "search.training={batches_per_epoch: 150}"]  # fmt: skip
+    command = worker_command(
+        runs, "--study", "killed", "--n-trials", "2", *[x for o in overrides for x in ("-o", o)]
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    victim = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    url = f"sqlite:///{search_dir(load_spec(SPEC, 'smoke', [*overrides, 'search.max_level=2']), runs) / 'study.db'}"
+    deadline = time.monotonic() + 120
+    running: list[optuna.trial.FrozenTrial] = []
+    while not running and time.monotonic() < deadline and victim.poll() is None:
+        time.sleep(0.2)
+        if Path(url.removeprefix("sqlite:///")).is_file() and "killed" in optuna.get_all_study_names(url):
+            running = optuna.load_study(study_name="killed", storage=url).get_trials(
+                states=(TrialState.RUNNING,)
+            )
+    assert running, "the first worker never started a trial"
+    time.sleep(1.0)
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    killed = running[0]
+    assert (
+        optuna.load_study(study_name="killed", storage=url).trials[killed.number].state == TrialState.RUNNING
+    )
+    rescuer = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
+    assert rescuer.returncode == 0, rescuer.stdout + rescuer.stderr
+    trials = optuna.load_study(study_name="killed", storage=url).get_trials()
+    assert trials[killed.number].state == TrialState.FAIL  # failed by the rescuer after the grace period
+    retries = [t for t in trials if t.system_attrs.get("failed_trial") == killed.number]
+    assert (
+        len(retries) == 1 and retries[0].state == TrialState.COMPLETE and retries[0].params == killed.params
+    )
+    assert len(counted(trials)) == 2 and all(t.state == TrialState.COMPLETE for t in counted(trials))
