@@ -54,7 +54,8 @@ selection:
   episodes_per_regime: 12
 task:
   plugin: planar_goal_reach
-  params: {action_repeat: 5, max_steps: 300}
+  # The M113 has no reverse: its data never rolls backwards, so neither may the policy (see the task).
+  params: {action_repeat: 5, max_steps: 300, min_forward_speed: -0.2}
 learner:
   plugin: rsl_rl.ppo
   # CPU-sized: 512 envs (the paper: 2,048 envs, 1,500 iterations, in `paper`).
@@ -62,7 +63,7 @@ learner:
   # Many short windows: the goal task warm-starts only from those ending below 0.5 m/s.
   references_per_regime: 400
   params:
-    iterations: 300
+    iterations: 400
     num_steps_per_env: 32
     learning_rate: 3.0e-4
     desired_kl: 0.01

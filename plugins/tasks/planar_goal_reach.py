@@ -26,7 +26,11 @@ reached ("arrived") when d < `success_radius` and, when `stop_speed` is set, the
 more than stopping at the tolerance edge. Arrival terminates the episode (the last waypoint of a
 course, see below).
 
-Terminations: arrival, a non-finite state or pose, or d > `max_distance`. Truncation: `max_steps`.
+Terminations: arrival, a non-finite state or pose, d > `max_distance` or, with `min_forward_speed`,
+v̂x below it (both cost `leave_penalty`). The last one keeps the policy inside the data's support: a
+vehicle without a reverse gear never rolls backwards in its data, and a policy that learns to reverse
+inside the NRD exploits its extrapolation (seen: the M113 NRD drifting to −0.8 m/s at a standstill
+under braking, which the simulator does not). Truncation: `max_steps`.
 
 Courses. `course: random` (training, and the transfer's `goals` battery) draws one goal per
 episode; `course: figure8` (the `figure8` battery) chains 8 waypoints on a lemniscate of Gerono,
@@ -103,6 +107,14 @@ class PlanarGoalReachParams(BaseModel):
         default=0.0, ge=0, description="Extra bonus·(1 − d/success_radius) at arrival."
     )
     max_distance: float = Field(default=80.0, gt=0, description="Terminate beyond this distance (m).")
+    min_forward_speed: float | None = Field(
+        default=None,
+        description="Terminate (with `leave_penalty`) when v̂x falls below this (m/s): the edge of the state "
+        "region the data covers (a vehicle without reverse never has vx < 0 in its data); None: no check.",
+    )
+    leave_penalty: float = Field(
+        default=20.0, ge=0, description="Penalty of a termination by `min_forward_speed` or `max_distance`."
+    )
     velocity_scale: float = Field(default=5.0, gt=0, description="Observation scale of v̂x, v̂y (m/s).")
     yaw_rate_scale: float = Field(default=1.0, gt=0, description="Observation scale of r̂ (rad/s).")
     distance_scale: float = Field(default=10.0, gt=0, description="Observation scale of the goal (m).")
@@ -396,15 +408,24 @@ class PlanarGoalReach(Task):
         r = r - p.yaw_rate_weight * excess**2 - p.time_penalty
         centre = (1 - self.distance / p.success_radius).clamp(0, 1)
         r = r + self.hit.double() * (p.arrival_bonus + p.centre_bonus * centre)
+        r = r - p.leave_penalty * self._left(provider).double()
         r = r.float()
         return torch.where(torch.isfinite(r), r, torch.zeros_like(r))
 
+    def _left(self, provider: Provider) -> torch.Tensor:
+        """Envs too far from the goal or, with `min_forward_speed`, rolling backwards. Shape: (num_envs,)."""
+        p = self.params
+        out = self.distance > p.max_distance
+        if p.min_forward_speed is not None:
+            out |= provider.z[:, self.velocity_columns[0]].to(self.device) < p.min_forward_speed
+        return out
+
     def terminated(self, provider: Provider) -> torch.Tensor:
-        """Arrival at the last waypoint, a non-finite state or pose, or too far from the goal."""
+        """Arrival at the last waypoint, a non-finite state or pose, too far from the goal or backwards."""
         z = provider.z.to(self.device)
         pose = provider.derived[self.params.pose].to(self.device)
         bad = ~torch.isfinite(z).all(dim=1) | ~torch.isfinite(pose).all(dim=1)
-        return self.arrived | bad | (self.distance > self.params.max_distance)
+        return self.arrived | bad | self._left(provider)
 
     def truncated(self) -> torch.Tensor:
         return self.step_count >= self.max_steps

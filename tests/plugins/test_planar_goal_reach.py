@@ -218,3 +218,15 @@ def test_bad_setups_are_reported() -> None:
         kinematic_step(torch.zeros(1, 5), torch.zeros(1, 3), torch.tensor([0]))[0, 0].item(), 0.0
     )
     assert LAYOUT.action == ACTION
+
+
+def test_rolling_backwards_ends_the_episode_with_a_penalty() -> None:
+    task = make_task(num_envs=2, evaluation=True, min_forward_speed=-0.2, leave_penalty=20.0)
+    provider = KinematicProvider(2)
+    env = TaskEnv(task, provider, auto_reset=False)
+    provider.z[1, 0] = -0.5  # env 1 rolls backwards; env 0 stands still
+    task.after_step(provider)
+    assert task.terminated(provider).tolist() == [False, True]
+    reward = task.reward(provider)
+    assert float(reward[0] - reward[1]) == pytest.approx(20.0, abs=0.5)
+    assert env.num_envs == 2
