@@ -31,7 +31,7 @@ collection:
     plugin: tracked_maneuvers
     params: {duration_min_s: 12.0, duration_max_s: 16.0}
   # CPU-sized default (the paper: 2,160 episodes, 1.4 M transitions).
-  episodes: {flat: 240}
+  episodes: {flat: 300}
   # Recording starts almost at rest, so episode starts are slow warm-starts for the goal task.
   warmup_s: 0.1
   val_ratio: 0.15

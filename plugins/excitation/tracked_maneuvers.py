@@ -181,13 +181,18 @@ def chirp(rng: np.random.Generator, d: Draw) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pivot(rng: np.random.Generator, d: Draw) -> tuple[np.ndarray, np.ndarray]:
-    """Pivot-like turns from low speed: near-full steering with throttle for 2-4 s, then a braked stop."""
+    """Pivot-like turns from low speed: near-full steering for 2-4 s, then a braked stop.
+
+    The throttle of a turn is drawn from [0, 1]·scale: too little to pivot is data too (the vehicle
+    stays put), and the steering stays on, at a new level, during a third of the stops.
+    """
     cycle, on = _cycles(rng, d.t, (2.0, 4.0), (1.0, 2.0))
     n = int(cycle.max()) + 1
     steer = d.steering_scale * rng.uniform(0.8, 1.0, n) * rng.choice([-1.0, 1.0], n)
-    throttle = d.throttle_scale * rng.uniform(0.5, 1.0, n)
+    throttle = d.throttle_scale * rng.uniform(0.0, 1.0, n)
     brake = rng.uniform(0.5, 1.0, n)
-    return np.where(on, steer[cycle], 0.0), np.where(on, throttle[cycle], -brake[cycle])
+    stop_steer = np.where(rng.random(n) < 1 / 3, rng.uniform(-1.0, 1.0, n), 0.0) * d.steering_scale
+    return np.where(on, steer[cycle], stop_steer[cycle]), np.where(on, throttle[cycle], -brake[cycle])
 
 
 def launch_brake(rng: np.random.Generator, d: Draw) -> tuple[np.ndarray, np.ndarray]:
@@ -229,13 +234,19 @@ def coast_down(rng: np.random.Generator, d: Draw) -> tuple[np.ndarray, np.ndarra
 
 
 def stop_and_go(rng: np.random.Generator, d: Draw) -> tuple[np.ndarray, np.ndarray]:
-    """Cycles of going (2-4 s, gentle steering) and braking to a stop and waiting (1.5-3 s)."""
+    """Cycles of going (2-4 s, gentle steering) and stopping and waiting (1.5-3 s).
+
+    A stop brakes (0.5-1) or, one time in three, only releases the pedal; while waiting the steering
+    is held at a random level in [-1, 1]·scale half of the time (standing still under any steering
+    and pedal is part of the vehicle's behaviour a policy can ask for).
+    """
     cycle, on = _cycles(rng, d.t, (2.0, 4.0), (1.5, 3.0))
     n = int(cycle.max()) + 1
     throttle = d.throttle_scale * rng.uniform(0.3, 0.8, n)
     steer = d.steering * rng.uniform(-0.3, 0.3, n)
-    brake = rng.uniform(0.5, 1.0, n)
-    return np.where(on, steer[cycle], 0.0), np.where(on, throttle[cycle], -brake[cycle])
+    brake = np.where(rng.random(n) < 1 / 3, 0.0, rng.uniform(0.5, 1.0, n))
+    wait_steer = np.where(rng.random(n) < 0.5, rng.uniform(-1.0, 1.0, n), 0.0) * d.steering_scale
+    return np.where(on, steer[cycle], wait_steer[cycle]), np.where(on, throttle[cycle], -brake[cycle])
 
 
 FAMILIES: dict[str, Family] = {
