@@ -38,3 +38,16 @@ def test_tracked_vehicle_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
         assert len(episode["path"]) == episode["steps"] + 1
     page = next(tmp_path.glob("tracked_vehicle/report-*/report.html")).read_text()
     assert "transfer_goals_paths.png" in page and "transfer_figure8_paths.png" in page
+
+
+def test_arm_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
+    output = run_smoke("arm.yaml", str(tmp_path))
+    assert "closed-loop transfer" in output
+    spec = load_spec(ROOT / "specs" / "arm.yaml", "smoke")
+    transfer = json.loads((learn_dir(spec, tmp_path) / "transfer.json").read_text())
+    battery = next(iter(transfer["batteries"].values()))
+    assert len(battery["episodes"]) == 3
+    row = battery["summary"]["reach"]
+    # Contacts are MuJoCo's own count (the backend's arm.contacts signal), not only the shield's.
+    assert {"goals", "successes", "contacts", "limit_violations"} <= set(row)
+    assert row["goals"] == 3

@@ -1,3 +1,3 @@
 """Built-in RL task plugins (importing this registers them)."""
 
-from plugins.tasks import planar_goal_reach, trajectory_tracking  # noqa: F401
+from plugins.tasks import arm_reach, planar_goal_reach, trajectory_tracking  # noqa: F401

@@ -1,0 +1,687 @@
+"""The `arm_reach` task: bring an arm's tool to a goal point (the NRD paper's arm task).
+
+The policy moves an absolute joint setpoint, which is the model's action: each policy step it emits
+raw (4,), and Δq = tanh(raw)·`max_delta` is added to the setpoint, which is clipped to the joint
+limits shrunk by `setpoint_margin`. With a shield attached (`uses_shield`), the shield checks the
+joint-space path from the current setpoint to the proposal and, where it fails, holds the setpoint;
+each such rejection is penalized. The tool position is the derived entry `fk` (x, y, z, e.g.
+`arm_fk`), in the arm-base frame.
+
+Observation (float32, 26-D for a 4-joint arm, in this order)::
+
+    [ (q − mid) / half                joints      q: the state channels `q`, mid/half of the limits
+      q̇ / velocity_scale              joints      the state channels `qd`
+      (q_cmd − mid) / half            joints      the setpoint
+      goal / position_scale           3
+      p_ee / position_scale           3
+      (goal − p_ee) / error_scale     3
+      κ̂                               1           shield.observation(q), 0 without a shield
+      last tanh action                joints ]    in [−1, 1]
+
+Reward::
+
+    r = exp(−d / distance_scale) − w_Δa ‖tanh(raw_t) − tanh(raw_{t−1})‖² + bonus · 1[d < r_b]
+        − shield_penalty · rejected + w_p · (d_{t−1} − d)
+
+with d = ‖goal − p_ee‖ after the step and d_{t−1} before it, r_b = `bonus_radius` (default the
+`success_radius`; a smaller one makes the policy settle closer than the success criterion, leaving
+room for the model's error). The last term (`progress_weight`, 0 in
+the paper) is a progress shaping: the exp term is flat far from the goal (e^−13 at 2 m), so without
+it only goals that random motion brings within a few decimetres teach anything.
+
+The episode terminates on reaching the goal (d < r_b), on a non-finite state or tool position,
+when a joint comes within `limit_tolerance` of its limit (`terminate_at_limits`, as the simulator
+ends it) and, optionally, with a shield, when κ(q) < 0 (`terminate_on_collision`, off by default:
+κ counts the shield's 0.2 m padding of the vehicle box, so in the simulator it ended episodes that
+touched nothing); it truncates after `max_steps`.
+
+Goals. A goal is a configuration drawn uniformly within the joint limits shrunk by `goal_margin`,
+mapped by the arm's forward kinematics (`plugins.derived.arm_fk.arm_kinematics`). It is kept when
+its tool point lies at least `goal_min_distance` from the start's and, with a shield attached, its
+clearance κ exceeds `goal_clearance`; otherwise it is drawn again. Training resets draw from one
+`torch.Generator` seeded by `seed`. With `evaluation: true` env i always starts from segment
+i mod len(segments) and its goal is drawn by a generator seeded by (seed, i) alone: the same env
+index gets the same goal in every battery of that seed.
+
+Resets warm-start from the segments like `trajectory_tracking`: the first `h = segment.history`
+samples, the derived outputs at sample h − 1, the regime, scene seed and (when every segment has
+them) the replay commands. The initial setpoint is the segment's action at sample h − 2, the command
+that led into the start state, except where a shield is attached and rejects the way from the start
+state's q to it (the recording was heading into an obstacle): then the setpoint starts at q, and the
+policy is not trapped behind a held setpoint it cannot leave. `reference_s` and `history` only size the segments the pipeline cuts
+(warm-start length max(model context, history·action_repeat) + 1; `reference_s` of data after it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from abstractor import registry as reg
+from abstractor.contracts.shield import Shield
+from abstractor.contracts.task import Task
+from abstractor.env.provider import Layout, Provider, WarmStart
+from abstractor.env.references import Segment
+from abstractor.errors import UsageError
+from plugins.derived.arm_fk import arm_kinematics
+from plugins.tracked.arm import JOINTS, LOWER, UPPER
+
+POSITION_OUTPUTS = ("x", "y", "z")
+CANDIDATES = 32
+"""Goal candidates drawn per env and round of the rejection sampler."""
+MAX_ROUNDS = 200
+
+
+class ArmReachParams(BaseModel):
+    """Params of `arm_reach` (defaults: the tracked vehicle's arm, `specs/arm.yaml`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    q: list[str] = Field(
+        default_factory=lambda: list(JOINTS),
+        min_length=1,
+        description="Joint-angle state channels (rad), in the kinematic chain's order (plugins.tracked.arm.JOINTS).",
+    )
+    qd: list[str] = Field(
+        default_factory=lambda: [f"{joint}_rate" for joint in JOINTS],
+        min_length=1,
+        description="Joint-speed state channels (rad/s), in the order of q.",
+    )
+    setpoint: list[str] = Field(
+        default_factory=lambda: [f"{joint}_cmd" for joint in JOINTS],
+        min_length=1,
+        description="Action channels of the joint setpoints (rad), in the order of q; they must be every "
+        "action channel of the layout.",
+    )
+    fk: str = Field(default="ee", description="Derived entry with outputs x, y, z: the tool position (m).")
+    max_delta: list[float] = Field(
+        default_factory=lambda: [0.05, 0.04, 0.04, 0.04],
+        description="Largest setpoint change per policy step per joint (rad): Δq = tanh(raw)·max_delta.",
+    )
+    lower: list[float] = Field(
+        default_factory=lambda: [float(v) for v in LOWER], description="Lower joint limits (rad)."
+    )
+    upper: list[float] = Field(
+        default_factory=lambda: [float(v) for v in UPPER], description="Upper joint limits (rad)."
+    )
+    setpoint_margin: float = Field(
+        default=0.15,
+        ge=0,
+        description="The setpoint stays this far inside the joint limits (rad): room for the PD's overshoot "
+        "and sag, and the range the excitation's commands covered.",
+    )
+    limit_tolerance: float = Field(
+        default=1e-3,
+        ge=0,
+        description="A joint this close to its limit (rad) is a limit hit (the simulator's own end condition).",
+    )
+    terminate_at_limits: bool = Field(default=True, description="Terminate at a joint-limit hit.")
+    terminate_on_collision: bool = Field(
+        default=False,
+        description="With a shield: terminate when the clearance κ(q) of the state is negative (conservative: "
+        "κ includes the shield's padding of the vehicle box).",
+    )
+    goal_margin: float = Field(
+        default=0.25,
+        ge=0,
+        description="Goal configurations are drawn this far inside the joint limits (rad).",
+    )
+    goal_clearance: float = Field(
+        default=0.05, description="With a shield: a goal configuration needs clearance κ above this (m)."
+    )
+    goal_min_distance: float = Field(
+        default=0.15, ge=0, description="A goal lies at least this far from the start's tool position (m)."
+    )
+    success_radius: float = Field(
+        default=0.05,
+        gt=0,
+        description="Success (the transfer summaries): the tool within this of the goal (m).",
+    )
+    bonus_radius: float | None = Field(
+        default=None,
+        gt=0,
+        description="Radius of the success bonus and of the termination at the goal (m); None: success_radius.",
+    )
+    success_bonus: float = Field(
+        default=150.0, ge=0, description="Reward on the step the tool comes within the bonus radius."
+    )
+    distance_scale: float = Field(default=0.15, gt=0, description="Scale of the exp(−d / s) term (m).")
+    action_rate_weight: float = Field(default=0.02, ge=0, description="w_Δa of the ‖Δ tanh(raw)‖² penalty.")
+    progress_weight: float = Field(
+        default=0.0,
+        ge=0,
+        description="w_p of the progress term w_p·(d_{t−1} − d_t) (m⁻¹); 0: the paper's reward.",
+    )
+    shield_penalty: float = Field(
+        default=0.5,
+        ge=0,
+        description="Penalty per shield rejection: half the best step reward, so leaning on the shield costs "
+        "more than standing still earns.",
+    )
+    velocity_scale: float = Field(default=2.0, gt=0, description="Joint-speed observation scale (rad/s).")
+    position_scale: float = Field(
+        default=2.0, gt=0, description="Goal and tool-position observation scale (m)."
+    )
+    error_scale: float = Field(default=0.5, gt=0, description="Goal-minus-tool observation scale (m).")
+    action_repeat: int = Field(default=1, ge=1, description="Model steps one policy action is held for.")
+    max_steps: int = Field(default=200, ge=1, description="Policy steps before an episode is truncated.")
+    reference_s: float = Field(
+        default=0.2,
+        gt=0,
+        description="Seconds of each segment after its warm-start history (the pipeline cuts segments with it).",
+    )
+    history: int = Field(
+        default=1, ge=1, description="Policy steps of history the pipeline's warm-start length must cover."
+    )
+    seed: int = Field(default=0, description="Seed of the segment and goal draws.")
+    evaluation: bool = Field(
+        default=False,
+        description="Env i starts from segment i mod len(segments), its goal a function of (seed, i) only.",
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ArmReachParams:
+        n = len(self.q)
+        sizes: dict[str, list[str] | list[float]] = {
+            "qd": self.qd, "setpoint": self.setpoint, "max_delta": self.max_delta,
+            "lower": self.lower, "upper": self.upper,
+        }  # fmt: skip
+        wrong = {k: len(v) for k, v in sizes.items() if len(v) != n}
+        if wrong:
+            raise ValueError(f"{sorted(wrong)} need one entry per joint of q ({n}), got {wrong}")
+        if any(d <= 0 for d in self.max_delta):
+            raise ValueError(f"max_delta must be positive, got {self.max_delta}")
+        for margin, what in ((self.setpoint_margin, "setpoint_margin"), (self.goal_margin, "goal_margin")):
+            if any(lo + margin >= hi - margin for lo, hi in zip(self.lower, self.upper, strict=True)):
+                raise ValueError(f"{what} {margin} leaves no room inside the joint limits")
+        return self
+
+
+def distance_exp(distance: torch.Tensor, scale: float) -> torch.Tensor:
+    """exp(−d / s), in (0, 1]. Shape: like `distance`."""
+    return torch.exp(-distance / scale)
+
+
+def action_rate_l2(action: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
+    """‖a_t − a_{t−1}‖². Shapes: (n, m) → (n,)."""
+    return ((action - previous) ** 2).sum(dim=1)
+
+
+def _seed_of(seed: int, env: int) -> int:
+    """A 63-bit seed for env `env` of battery seed `seed`."""
+    return int(
+        np.random.SeedSequence([seed & 0xFFFFFFFF, env]).generate_state(2, np.uint64)[0] >> np.uint64(1)
+    )
+
+
+@reg.tasks.register("arm_reach", params=ArmReachParams)
+class ArmReach(Task):
+    """Reach a goal point with an arm's tool by moving an absolute joint setpoint (the paper's arm task).
+
+    See the module docstring for the action map, observation, reward, terminations, goals and resets.
+
+    Args:
+        params: `ArmReachParams`.
+        layout: Channel names; needs the `q`, `qd` state channels, the `setpoint` action channels (all
+            of them) and the `fk` derived entry (x, y, z).
+        segments: Warm starts; they share one `history` of ≥ 2 samples.
+        num_envs: Batch size.
+        dt: Seconds per model step.
+        device: Where the buffers live.
+
+    Attributes:
+        goal: Goal point per env (m, arm-base frame). Shape: (num_envs, 3).
+        goal_q: The configuration each goal was drawn as (rad). Shape: (num_envs, joints).
+        setpoint: The current joint setpoint in `q` order (rad). Shape: (num_envs, joints).
+        segment: Segment index each env started from. Shape: (num_envs,).
+        distance: ‖goal − p_ee‖ after the last step (m). Shape: (num_envs,).
+        rejected: The shield rejected the last proposal. Shape: (num_envs,).
+
+    Raises:
+        UsageError: no segments, a channel the layout lacks, inconsistent segments.
+    """
+
+    params: ArmReachParams
+    uses_shield = True
+
+    def __init__(
+        self,
+        params: ArmReachParams,
+        layout: Layout,
+        segments: Sequence[Segment],
+        num_envs: int,
+        dt: float,
+        device: torch.device,
+    ) -> None:
+        super().__init__(params, layout, segments, num_envs, dt, device)
+        p = params
+        self.n_joints = len(p.q)
+        self.n_actions = self.n_joints
+        self.n_obs = 4 * self.n_joints + 10
+        self.action_repeat, self.max_steps = p.action_repeat, p.max_steps
+        self.kinematics = arm_kinematics()
+        self._columns(layout)
+        self._load_segments(segments)
+        dev, n, j = self.device, num_envs, self.n_joints
+
+        def row(values: Sequence[float]) -> torch.Tensor:
+            return torch.tensor(list(values), dtype=torch.float32, device=dev)
+
+        self.lower, self.upper = row(p.lower), row(p.upper)
+        self.mid, self.half = (self.upper + self.lower) / 2, (self.upper - self.lower) / 2
+        self.setpoint_low, self.setpoint_high = self.lower + p.setpoint_margin, self.upper - p.setpoint_margin
+        self.max_delta = row(p.max_delta)
+        self.bonus_radius = p.success_radius if p.bonus_radius is None else p.bonus_radius
+        self.generator = torch.Generator().manual_seed(p.seed)
+        self.goal = torch.zeros(n, 3, device=dev)
+        self.goal_q = torch.zeros(n, j, device=dev)
+        self.setpoint = torch.zeros(n, j, device=dev)
+        self.tanh_action = torch.zeros(n, j, device=dev)
+        self.previous_tanh = torch.zeros(n, j, device=dev)
+        self.segment = torch.zeros(n, dtype=torch.long, device=dev)
+        self.step_count = torch.zeros(n, dtype=torch.long, device=dev)
+        self.distance = torch.zeros(n, device=dev)
+        self.progress = torch.zeros(n, device=dev)
+        self.success = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.rejected = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.clearance = torch.zeros(n, device=dev)
+        self.fresh = torch.ones(n, dtype=torch.bool, device=dev)  # reset since the last clearance update
+        self._evaluation_goals: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def _columns(self, layout: Layout) -> None:
+        p = self.params
+        self.q_columns = [layout.s(name) for name in p.q]
+        self.qd_columns = [layout.s(name) for name in p.qd]
+        self.setpoint_columns = [layout.a(name) for name in p.setpoint]
+        if sorted(self.setpoint_columns) != list(range(len(layout.action))):
+            raise UsageError(
+                f"arm_reach drives every action channel through setpoint {p.setpoint}; the layout's actions "
+                f"are {list(layout.action)}"
+            )
+        self.position_columns = [layout.d(p.fk, name) for name in POSITION_OUTPUTS]
+
+    def _load_segments(self, segments: Sequence[Segment]) -> None:
+        layout = self.layout
+        if not segments:
+            raise UsageError("arm_reach needs at least one warm-start segment")
+        histories = {s.history for s in segments}
+        if len(histories) != 1 or min(histories) < 2:
+            raise UsageError(
+                f"the warm-start segments must share one history of >= 2 samples, got {histories}"
+            )
+        self.h = h = histories.pop()
+        for k, s in enumerate(segments):
+            if s.regime not in layout.regimes:
+                raise UsageError(
+                    f"segment {k} ({s.source}) has regime '{s.regime}', not one of {layout.regimes}"
+                )
+            missing = [name for name in layout.derived if name not in s.derived]
+            if missing:
+                raise UsageError(f"segment {k} ({s.source}) lacks the derived entries {missing}")
+            if s.z.shape[1] != len(layout.state) or s.a.shape[1] != len(layout.action):
+                raise UsageError(
+                    f"segment {k} ({s.source}) has {s.z.shape[1]} states and {s.a.shape[1]} actions; the "
+                    f"layout has {len(layout.state)} and {len(layout.action)}"
+                )
+        dev = self.device
+        self.ref_z = torch.stack([s.z[:h] for s in segments]).double().to(dev)  # (S, h, n_state)
+        self.ref_a = torch.stack([s.a[:h] for s in segments]).double().to(dev)  # (S, h, n_action)
+        self.ref_derived = {
+            name: torch.stack([s.derived[name][h - 1] for s in segments]).double().to(dev)
+            for name in layout.derived
+        }
+        self.segment_regime = torch.tensor([layout.regimes.index(s.regime) for s in segments], device=dev)
+        self.segment_seed = torch.tensor([s.seed for s in segments], dtype=torch.long, device=dev)
+        commands = [s.commands for s in segments]
+        self.commands = [c for c in commands if c is not None] if all(c is not None for c in commands) else []
+        q_start = self.ref_z[:, h - 1][:, self.q_columns].float()
+        #: Tool position at each segment's start state, by the arm's FK (m). Shape: (S, 3).
+        self.start_position = self.kinematics.tool_position(q_start.cpu()).to(dev)
+
+    # ------------------------------------------------------------------------------------ goals
+
+    def _draw_goals(
+        self, start: torch.Tensor, generators: Sequence[torch.Generator]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One goal per start tool position, by rejection sampling (see the module docstring).
+
+        Args:
+            start: Start tool positions (m). Shape: (n, 3).
+            generators: One generator for all rows, or one per row.
+
+        Returns:
+            Goal points (m), shape (n, 3), and their configurations (rad), shape (n, joints).
+
+        Raises:
+            UsageError: no valid goal after `MAX_ROUNDS` rounds of `CANDIDATES` draws.
+        """
+        p = self.params
+        n = len(start)
+        start = start.cpu()
+        low = self.lower.cpu() + p.goal_margin
+        span = self.upper.cpu() - p.goal_margin - low
+        goals, configurations = torch.zeros(n, 3), torch.zeros(n, self.n_joints)
+        todo = torch.ones(n, dtype=torch.bool)
+        for _ in range(MAX_ROUNDS):
+            rows = todo.nonzero().flatten()
+            if len(generators) == 1:
+                u = torch.rand(len(rows), CANDIDATES, self.n_joints, generator=generators[0])
+            else:
+                u = torch.stack(
+                    [torch.rand(CANDIDATES, self.n_joints, generator=generators[int(r)]) for r in rows]
+                )
+            q = (low + u * span).reshape(len(rows), CANDIDATES, self.n_joints)
+            points = self.kinematics.tool_position(q.reshape(-1, self.n_joints)).reshape(
+                len(rows), CANDIDATES, 3
+            )
+            ok = torch.linalg.vector_norm(points - start[rows, None], dim=-1) >= p.goal_min_distance
+            if self.shield is not None:
+                kappa = self.shield.clearance(q.reshape(-1, self.n_joints)).reshape(len(rows), CANDIDATES)
+                ok &= kappa > p.goal_clearance
+            found = ok.any(dim=1)
+            first = ok.float().argmax(dim=1)
+            goals[rows[found]] = points[found, first[found]]
+            configurations[rows[found]] = q[found, first[found]]
+            todo[rows[found]] = False
+            if not todo.any():
+                return goals.to(self.device), configurations.to(self.device)
+        raise UsageError(
+            f"arm_reach found no goal for {int(todo.sum())} envs: goal_margin, goal_clearance and "
+            "goal_min_distance leave (almost) no valid configuration"
+        )
+
+    def _evaluation_goal_table(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Goal (and its configuration) of every env in evaluation mode, drawn once, each from a
+        generator seeded by (seed, env)."""
+        if self._evaluation_goals is None:
+            seg = torch.arange(self.num_envs, device=self.device) % len(self.segments)
+            generators = [
+                torch.Generator().manual_seed(_seed_of(self.params.seed, i)) for i in range(self.num_envs)
+            ]
+            self._evaluation_goals = self._draw_goals(self.start_position[seg], generators)
+        return self._evaluation_goals
+
+    # ------------------------------------------------------------------------------------ contract
+
+    def attach_shield(self, shield: Shield) -> None:
+        """Use `shield` to filter setpoints, screen goals and observe the clearance."""
+        super().attach_shield(shield)
+        self._evaluation_goals = None
+
+    def reset(self, env_ids: torch.Tensor, provider: Provider) -> WarmStart:
+        """Draw a segment and a goal per env in `env_ids` (shape (n,)); restart the setpoint.
+
+        Returns:
+            The segment's warm start: its `history` samples, the derived outputs at sample history − 1,
+            its regime, scene seed and (when every segment has them) its commands.
+        """
+        ids = env_ids.to(self.device, torch.long)
+        if self.params.evaluation:
+            seg = ids % len(self.segments)
+            goals, configurations = self._evaluation_goal_table()
+            self.goal[ids], self.goal_q[ids] = goals[ids], configurations[ids]
+        else:
+            seg = torch.randint(len(self.segments), (len(ids),), generator=self.generator).to(self.device)
+            self.goal[ids], self.goal_q[ids] = self._draw_goals(self.start_position[seg], [self.generator])
+        h = self.h
+        self.segment[ids] = seg
+        self.step_count[ids] = 0
+        applied = self._clip(self.ref_a[seg, h - 2][:, self.setpoint_columns].float())
+        if self.shield is not None:  # a recorded command into an obstacle: start from the state instead
+            q = self._clip(self.ref_z[seg, h - 1][:, self.q_columns].float())
+            applied, _ = self.shield.filter(q, applied)
+        self.setpoint[ids] = applied
+        self.tanh_action[ids] = 0.0
+        self.previous_tanh[ids] = 0.0
+        self.distance[ids] = torch.linalg.vector_norm(self.goal[ids] - self.start_position[seg], dim=1)
+        self.progress[ids] = 0.0
+        self.success[ids] = False
+        self.rejected[ids] = False
+        self.fresh[ids] = True
+        return WarmStart(
+            z=self.ref_z[seg],
+            a=self.ref_a[seg],
+            regime=self.segment_regime[seg],
+            derived={name: values[seg] for name, values in self.ref_derived.items()},
+            seed=self.segment_seed[seg],
+            commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
+        )
+
+    def process_action(self, raw: torch.Tensor) -> torch.Tensor:
+        """Accumulate tanh(raw)·max_delta into the setpoint, clip it, filter it through the shield.
+
+        Args:
+            raw: Policy outputs. Shape: (num_envs, joints).
+
+        Returns:
+            The setpoint in the layout's action order (rad). Shape: (num_envs, n_action).
+        """
+        action = torch.tanh(raw.to(self.device, torch.float32))
+        proposed = self._clip(self.setpoint + action * self.max_delta)
+        if self.shield is not None:
+            proposed, rejected = self.shield.filter(self.setpoint, proposed)
+            self.rejected.copy_(rejected)
+        else:
+            self.rejected.zero_()
+        self.previous_tanh.copy_(self.tanh_action)
+        self.tanh_action.copy_(action)
+        self.setpoint.copy_(proposed)
+        out = torch.empty_like(proposed)
+        out[:, self.setpoint_columns] = proposed
+        return out
+
+    def after_step(self, provider: Provider) -> None:
+        """Count the step; cache the distance to the goal, its decrease, the success flags and κ(q)."""
+        self.step_count += 1
+        distance = torch.linalg.vector_norm(self.goal - self._tool(provider), dim=1)
+        self.progress.copy_(self.distance - distance)
+        self.distance.copy_(distance)
+        self.success.copy_(self.distance < self.bonus_radius)
+        self._update_clearance(provider, all_envs=True)
+
+    def reward(self, provider: Provider) -> torch.Tensor:
+        """Distance exp, action-rate penalty, success bonus, shield penalty, progress. Shape: (num_envs,)."""
+        p = self.params
+        r = distance_exp(self.distance, p.distance_scale) + p.progress_weight * self.progress
+        r = r - p.action_rate_weight * action_rate_l2(self.tanh_action, self.previous_tanh)
+        r = r + p.success_bonus * self.success.float() - p.shield_penalty * self.rejected.float()
+        return torch.where(torch.isfinite(r), r, torch.zeros_like(r))
+
+    def terminated(self, provider: Provider) -> torch.Tensor:
+        """Success, a non-finite state or tool position, a joint-limit hit, a predicted collision."""
+        p = self.params
+        z = provider.z.to(self.device, torch.float32)
+        done = self.success | ~torch.isfinite(z).all(dim=1) | ~torch.isfinite(self._tool(provider)).all(dim=1)
+        if p.terminate_at_limits:
+            done |= self._at_limit(z[:, self.q_columns])
+        if self.shield is not None and p.terminate_on_collision:
+            done |= self.clearance < 0
+        return done
+
+    def truncated(self) -> torch.Tensor:
+        """`max_steps` policy steps have passed. Shape: (num_envs,)."""
+        return self.step_count >= self.max_steps
+
+    def metrics(self) -> dict[str, torch.Tensor]:
+        """ "distance" (m), "success", "rejected" (0/1) and "clearance" (κ of q, m). Shapes: (num_envs,)."""
+        return {
+            "distance": self.distance.clone(),
+            "success": self.success.float(),
+            "rejected": self.rejected.float(),
+            "clearance": self.clearance.clone(),
+        }
+
+    def observe(self, provider: Provider) -> torch.Tensor:
+        """The observation (see the module docstring). Shape: (num_envs, 4·joints + 10), float32."""
+        p = self.params
+        z = provider.z.to(self.device, torch.float32)
+        q, qd = z[:, self.q_columns], z[:, self.qd_columns]
+        tool = self._tool(provider)
+        self._update_clearance(provider, all_envs=False)
+        kappa = (
+            (self.clearance.clamp(-1.0, 1.0) / 0.5)
+            if self.shield is not None
+            else torch.zeros_like(self.distance)
+        )
+        parts = [
+            (q - self.mid) / self.half,
+            qd / p.velocity_scale,
+            (self.setpoint - self.mid) / self.half,
+            self.goal / p.position_scale,
+            tool / p.position_scale,
+            (self.goal - tool) / p.error_scale,
+            kappa[:, None],
+            self.tanh_action,
+        ]
+        obs = torch.cat(parts, dim=1)
+        return torch.where(torch.isfinite(obs), obs, torch.zeros_like(obs))
+
+    # ------------------------------------------------------------------------------------ transfer
+
+    def trace(self, provider: Provider) -> dict[str, torch.Tensor]:
+        """Distance, goal and tool xyz, the rejected and joint-limit flags, and "contacts" where the
+        provider has the raw signal `arm.contacts`. Shapes: (num_envs,)."""
+        tool = self._tool(provider)
+        q = provider.z.to(self.device, torch.float32)[:, self.q_columns]
+        out = {
+            "distance": torch.linalg.vector_norm(self.goal - tool, dim=1),
+            **{f"goal_{a}": self.goal[:, k] for k, a in enumerate(POSITION_OUTPUTS)},
+            **{f"ee_{a}": tool[:, k] for k, a in enumerate(POSITION_OUTPUTS)},
+            "rejected": self.rejected.float(),
+            "limit": self._at_limit(q).float(),
+        }
+        contacts = provider.signal("arm.contacts")
+        if contacts is not None:
+            out["contacts"] = contacts.to(self.device, torch.float32)
+        return out
+
+    def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
+        """Success, distances, time to success, contacts, limit violations, rejections, the tool path.
+
+        A contact (limit) counts when a step reports `arm.contacts` > 0 (a joint at its limit) or the
+        simulator ended the episode for one ("ended: contact: …", "ended: joint limit: …").
+        """
+        p = self.params
+        distance = trace["distance"]
+        steps = len(distance) - 1
+        reached = np.flatnonzero(distance[1:] < p.success_radius)
+        ended = status.startswith("ended:")
+        contact_steps = int((trace["contacts"][1:] > 0).sum()) if "contacts" in trace else 0
+        if ended and "contact" in status:
+            contact_steps = max(contact_steps, 1)
+        limit_steps = int((trace["limit"][1:] > 0).sum())
+        if ended and "limit" in status:
+            limit_steps = max(limit_steps, 1)
+        path = np.stack([trace[f"ee_{a}"] for a in POSITION_OUTPUTS], axis=1)
+        return {
+            "status": status,
+            "steps": steps,
+            "success": bool(len(reached)),
+            "final_distance": float(distance[-1]),
+            "closest_distance": float(distance[1:].min() if steps else distance[0]),
+            "time_to_success_s": float((reached[0] + 1) * self.dt * self.action_repeat)
+            if len(reached)
+            else None,
+            "contact_steps": contact_steps,
+            "limit_violations": limit_steps,
+            "rejections": int(trace["rejected"][1:].sum()),
+            "path": path.tolist(),
+            "goal": [float(trace[f"goal_{a}"][0]) for a in POSITION_OUTPUTS],
+        }
+
+    def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+        """Per regime: goals, successes and rate, medians of final / closest distance and time to success,
+        total contact steps, limit violations and shield rejections."""
+        out: dict[str, dict[str, float]] = {}
+        for regime in dict.fromkeys(e["regime"] for e in episodes):
+            rows = [e for e in episodes if e["regime"] == regime]
+            times = [r["time_to_success_s"] for r in rows if r["time_to_success_s"] is not None]
+            successes = sum(bool(r["success"]) for r in rows)
+            out[regime] = {
+                "goals": len(rows),
+                "successes": successes,
+                "success_rate": successes / len(rows),
+                "median_final_distance": float(np.median([r["final_distance"] for r in rows])),
+                "median_closest_distance": float(np.median([r["closest_distance"] for r in rows])),
+                "median_time_to_success_s": float(np.median(times)) if times else math.nan,
+                "contacts": sum(r["contact_steps"] for r in rows),
+                "limit_violations": sum(r["limit_violations"] for r in rows),
+                "rejections": sum(r["rejections"] for r in rows),
+            }
+        return out
+
+    @classmethod
+    def figures(
+        cls, battery: str, episodes: list[dict[str, Any]], summary: dict[str, dict[str, float]], out: Path
+    ) -> list[Path]:
+        """Tool paths with their goals, side view (x–z) and top view (x–y); success green, failure red.
+
+        The tracked vehicle's hull (grey box) and the ground (grey line) are drawn for orientation.
+        """
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from plugins.tracked.m113 import ground_z_in_arm_base, hull_in_arm_base
+
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
+        (x0, y0, z0), (x1, y1, z1) = hull_in_arm_base()
+        for ax, (lo, hi) in zip(axes, (((x0, z0), (x1, z1)), ((x0, y0), (x1, y1))), strict=True):
+            ax.add_patch(plt.Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], color="0.85", zorder=0))
+        axes[0].axhline(ground_z_in_arm_base(), color="0.5", linewidth=1.0, zorder=0)
+        for e in episodes:
+            path, goal = np.asarray(e["path"]).reshape(-1, 3), np.asarray(e["goal"])
+            color = "tab:green" if e["success"] else "tab:red"
+            for ax, (i, j) in zip(axes, ((0, 2), (0, 1)), strict=True):
+                ax.plot(path[:, i], path[:, j], color=color, linewidth=0.8, alpha=0.6)
+                ax.plot(path[:1, i], path[:1, j], "o", color="0.4", markersize=2.5)
+                ax.plot(goal[i], goal[j], "x", color=color, markersize=5)
+        rate = ", ".join(f"{r}: {int(s['successes'])}/{int(s['goals'])}" for r, s in summary.items())
+        for ax, (xlabel, ylabel, view) in zip(
+            axes, (("x (m)", "z (m)", "side"), ("x (m)", "y (m)", "top")), strict=True
+        ):
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_title(f"{battery} ({view}): tool paths to goals (x); {rate}")
+        fig.tight_layout()
+        path_png = Path(out) / f"{battery}_reach_paths.png"
+        fig.savefig(path_png, dpi=100)
+        plt.close(fig)
+        return [path_png]
+
+    # ------------------------------------------------------------------------------------- helpers
+
+    def _tool(self, provider: Provider) -> torch.Tensor:
+        """The tool position (m). Shape: (num_envs, 3), float32."""
+        return provider.derived[self.params.fk].to(self.device, torch.float32)[:, self.position_columns]
+
+    def _clip(self, setpoint: torch.Tensor) -> torch.Tensor:
+        """Clipped to the joint limits shrunk by `setpoint_margin`. Shape: (n, joints) → same."""
+        return torch.minimum(torch.maximum(setpoint, self.setpoint_low), self.setpoint_high)
+
+    def _at_limit(self, q: torch.Tensor) -> torch.Tensor:
+        """Any joint within `limit_tolerance` of its limit. (num_envs, joints) → (num_envs,)."""
+        tol = self.params.limit_tolerance
+        return ((q <= self.lower + tol) | (q >= self.upper - tol)).any(dim=1)
+
+    def _update_clearance(self, provider: Provider, all_envs: bool) -> None:
+        """κ(q) of every env, or of the envs reset since the last update. No-op without a shield."""
+        if self.shield is None:
+            return
+        ids = None if all_envs else self.fresh.nonzero().flatten()
+        if ids is not None and len(ids) == 0:
+            return
+        q = provider.z.to(self.device, torch.float32)[:, self.q_columns]
+        if ids is None:
+            self.clearance.copy_(self.shield.clearance(q))
+        else:
+            self.clearance[ids] = self.shield.clearance(q[ids])
+        self.fresh.zero_()

@@ -1,0 +1,106 @@
+# Case study II (arm) of the NRD paper: the tracked vehicle's 4-DOF arm reaching goal points.
+name: arm
+description: >
+  The 4-DOF arm on the M113-class tracked vehicle, the vehicle fixed at its ride height (reach
+  mode). State: the four joint angles and speeds; action: the four PD joint targets; the tool
+  position by forward kinematics. Episodes end at the first arm contact or joint-limit hit, so no
+  in-collision data is kept; the FK box-clearance shield guards the policy's setpoints.
+backend:
+  plugin: mujoco.tracked
+  params: {vehicle: m113, physics_dt: 0.002}
+regimes:
+  reach:
+    backend: {mode: reach}
+sample_dt: 0.02
+state:
+  - {name: shoulder_yaw, signal: arm.q.shoulder_yaw}
+  - {name: shoulder_pitch, signal: arm.q.shoulder_pitch}
+  - {name: elbow_pitch, signal: arm.q.elbow_pitch}
+  - {name: wrist_pitch, signal: arm.q.wrist_pitch}
+  - {name: shoulder_yaw_rate, signal: arm.qd.shoulder_yaw}
+  - {name: shoulder_pitch_rate, signal: arm.qd.shoulder_pitch}
+  - {name: elbow_pitch_rate, signal: arm.qd.elbow_pitch}
+  - {name: wrist_pitch_rate, signal: arm.qd.wrist_pitch}
+action:
+  - {name: shoulder_yaw_cmd, signal: arm.q_cmd.shoulder_yaw}
+  - {name: shoulder_pitch_cmd, signal: arm.q_cmd.shoulder_pitch}
+  - {name: elbow_pitch_cmd, signal: arm.q_cmd.elbow_pitch}
+  - {name: wrist_pitch_cmd, signal: arm.q_cmd.wrist_pitch}
+derived:
+  ee:
+    plugin: arm_fk
+    inputs:
+      shoulder_yaw: shoulder_yaw
+      shoulder_pitch: shoulder_pitch
+      elbow_pitch: elbow_pitch
+      wrist_pitch: wrist_pitch
+collection:
+  excitation:
+    plugin: arm_targets
+    params: {duration_s: 4.0, retarget_s: 1.0}
+  # CPU-sized default (the paper: 15,000 episodes, in `paper`).
+  episodes: {reach: 3000}
+  warmup_s: 0.2
+  val_ratio: 0.15
+  seed: 0
+  workers: 2
+model:
+  # CPU-sized: 3 layers / 4 heads / 128 wide, context 16, banded attention (window 8) so it streams
+  # from a KV cache in PPO; the paper's 5/8/256 is the `paper` profile.
+  plugin: causal_transformer
+  params: {n_layer: 3, n_head: 4, n_embd: 128, context: 16, position: rope, window: 8}
+training:
+  loss: mse
+  batch_size: 128
+  epochs: 20
+  batches_per_epoch: 300
+  warmup_steps: 300
+selection:
+  # The paper's arm score: end-effector drift by FK at 0.5 s (scored), also 2 s.
+  trajectory: ee
+  horizons_s: [0.5, 2.0]
+  episodes_per_regime: 24
+  min_distance_m: 0.1
+task:
+  plugin: arm_reach
+  # progress_weight: a progress shaping the paper does not have (see plugins/tasks/arm_reach.py); without it
+  # 256 envs learned nothing in 20 iterations (the exp term is flat beyond a few decimetres).
+  params: {reference_s: 0.2, history: 1, action_repeat: 1, max_steps: 200, progress_weight: 10.0, bonus_radius: 0.035}
+shield:
+  plugin: fk_box_clearance
+learner:
+  plugin: rsl_rl.ppo
+  # CPU-sized: 256 envs (the paper: 4096, in `paper`); the paper's PPO settings otherwise.
+  num_envs: 256
+  references_per_regime: 200
+  params:
+    iterations: 500
+    learning_rate: 1.0e-4
+    desired_kl: 0.005
+    gamma: 0.99
+    num_steps_per_env: 64
+    num_learning_epochs: 3
+    num_mini_batches: 16
+    entropy_coef: 0.001
+transfer:
+  references_per_regime: 100
+  seed: 12345
+profiles:
+  smoke:
+    backend: {params: {settle_s: 0.5}}
+    collection: {episodes: {reach: 16}}
+    model: {params: {n_layer: 1, n_head: 2, n_embd: 16, context: 8, window: 4}}
+    training: {epochs: 2, batches_per_epoch: 5, warmup_steps: 2, batch_size: 8}
+    selection: {episodes_per_regime: 2}
+    task: {params: {max_steps: 20}}
+    learner:
+      num_envs: 8
+      references_per_regime: 4
+      params: {iterations: 2, num_steps_per_env: 8, actor_hidden: [32], critic_hidden: [32], num_mini_batches: 2}
+    transfer: {references_per_regime: 3}
+  paper:
+    # The paper's dataset size (15,000 episodes, 0.76 M transitions), model and PPO batch.
+    collection: {episodes: {reach: 15000}, workers: 16}
+    model: {params: {n_layer: 5, n_head: 8, n_embd: 256, context: 16, head_hidden: 256, position: learned, window: null}}
+    training: {batch_size: 256, epochs: 40, batches_per_epoch: 1500, warmup_steps: 1000}
+    learner: {num_envs: 4096, nrd_context: 16, params: {iterations: 1000}}
