@@ -63,14 +63,17 @@ selection:
   min_distance_m: 0.1
 task:
   plugin: arm_reach
-  # progress_weight: a progress shaping the paper does not have (see plugins/tasks/arm_reach.py); without it
-  # 256 envs learned nothing in 20 iterations (the exp term is flat beyond a few decimetres).
+  # Two additions to the paper's reward (plugins/tasks/arm_reach.py): progress_weight, a progress shaping
+  # (without it 256 envs learned nothing in 20 iterations: the exp term is flat beyond a few decimetres),
+  # and bonus_radius 0.035 (the bonus and the termination; success is still judged at 0.05 m), which
+  # turned most near misses (closest 5-6 cm) into successes: 86 -> 91/100 in transfer.
   params: {reference_s: 0.2, history: 1, action_repeat: 1, max_steps: 200, progress_weight: 10.0, bonus_radius: 0.035}
 shield:
   plugin: fk_box_clearance
 learner:
   plugin: rsl_rl.ppo
-  # CPU-sized: 256 envs (the paper: 4096, in `paper`); the paper's PPO settings otherwise.
+  # CPU-sized: 256 envs (the paper: 4096, in `paper`); the paper's PPO settings otherwise. 500 iterations
+  # take about 37 min on one core; the NRD's mean return levels off after about 300.
   num_envs: 256
   references_per_regime: 200
   params:

@@ -16,18 +16,19 @@ Observation (float32, 26-D for a 4-joint arm, in this order)::
       p_ee / position_scale           3
       (goal − p_ee) / error_scale     3
       κ̂                               1           shield.observation(q), 0 without a shield
-      last tanh action                joints ]    in [−1, 1]
+      last action                     joints ]    tanh(raw), in [−1, 1]
 
 Reward::
 
     r = exp(−d / distance_scale) − w_Δa ‖tanh(raw_t) − tanh(raw_{t−1})‖² + bonus · 1[d < r_b]
         − shield_penalty · rejected + w_p · (d_{t−1} − d)
 
-with d = ‖goal − p_ee‖ after the step and d_{t−1} before it, r_b = `bonus_radius` (default the
+with d = ‖goal − p_ee‖ after the step and d_{t−1} before it, and r_b = `bonus_radius` (default the
 `success_radius`; a smaller one makes the policy settle closer than the success criterion, leaving
-room for the model's error). The last term (`progress_weight`, 0 in
-the paper) is a progress shaping: the exp term is flat far from the goal (e^−13 at 2 m), so without
-it only goals that random motion brings within a few decimetres teach anything.
+room for the model's error). The last term (`progress_weight`, 0 in the paper) is a progress
+shaping: the exp term is flat far from the goal (e^−13 at 2 m), so without it only goals that random
+motion brings within a few decimetres teach anything. The shield penalty (0.5, the paper gives no
+number) is half the best step of the exp term.
 
 The episode terminates on reaching the goal (d < r_b), on a non-finite state or tool position,
 when a joint comes within `limit_tolerance` of its limit (`terminate_at_limits`, as the simulator
@@ -48,8 +49,9 @@ samples, the derived outputs at sample h − 1, the regime, scene seed and (when
 them) the replay commands. The initial setpoint is the segment's action at sample h − 2, the command
 that led into the start state, except where a shield is attached and rejects the way from the start
 state's q to it (the recording was heading into an obstacle): then the setpoint starts at q, and the
-policy is not trapped behind a held setpoint it cannot leave. `reference_s` and `history` only size the segments the pipeline cuts
-(warm-start length max(model context, history·action_repeat) + 1; `reference_s` of data after it).
+policy is not trapped behind a held setpoint it cannot leave. `reference_s` and `history` only size
+the segments the pipeline cuts (warm-start length max(model context, history·action_repeat) + 1,
+then `reference_s` of data).
 """
 
 from __future__ import annotations
@@ -340,19 +342,20 @@ class ArmReach(Task):
         self.segment_seed = torch.tensor([s.seed for s in segments], dtype=torch.long, device=dev)
         commands = [s.commands for s in segments]
         self.commands = [c for c in commands if c is not None] if all(c is not None for c in commands) else []
-        q_start = self.ref_z[:, h - 1][:, self.q_columns].float()
+        #: Joint angles at each segment's start state (rad). Shape: (S, joints).
+        self.start_q = self.ref_z[:, h - 1][:, self.q_columns].float()
         #: Tool position at each segment's start state, by the arm's FK (m). Shape: (S, 3).
-        self.start_position = self.kinematics.tool_position(q_start.cpu()).to(dev)
+        self.start_position = self.kinematics.tool_position(self.start_q.cpu()).to(dev)
 
     # ------------------------------------------------------------------------------------ goals
 
     def _draw_goals(
-        self, start: torch.Tensor, generators: Sequence[torch.Generator]
+        self, seg: torch.Tensor, generators: Sequence[torch.Generator]
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One goal per start tool position, by rejection sampling (see the module docstring).
+        """One goal per env starting from segments `seg`, by rejection sampling (see the module docstring).
 
         Args:
-            start: Start tool positions (m). Shape: (n, 3).
+            seg: Segment of each env. Shape: (n,).
             generators: One generator for all rows, or one per row.
 
         Returns:
@@ -362,8 +365,8 @@ class ArmReach(Task):
             UsageError: no valid goal after `MAX_ROUNDS` rounds of `CANDIDATES` draws.
         """
         p = self.params
-        n = len(start)
-        start = start.cpu()
+        n = len(seg)
+        start = self.start_position[seg].cpu()
         low = self.lower.cpu() + p.goal_margin
         span = self.upper.cpu() - p.goal_margin - low
         goals, configurations = torch.zeros(n, 3), torch.zeros(n, self.n_joints)
@@ -404,7 +407,7 @@ class ArmReach(Task):
             generators = [
                 torch.Generator().manual_seed(_seed_of(self.params.seed, i)) for i in range(self.num_envs)
             ]
-            self._evaluation_goals = self._draw_goals(self.start_position[seg], generators)
+            self._evaluation_goals = self._draw_goals(seg, generators)
         return self._evaluation_goals
 
     # ------------------------------------------------------------------------------------ contract
@@ -428,7 +431,7 @@ class ArmReach(Task):
             self.goal[ids], self.goal_q[ids] = goals[ids], configurations[ids]
         else:
             seg = torch.randint(len(self.segments), (len(ids),), generator=self.generator).to(self.device)
-            self.goal[ids], self.goal_q[ids] = self._draw_goals(self.start_position[seg], [self.generator])
+            self.goal[ids], self.goal_q[ids] = self._draw_goals(seg, [self.generator])
         h = self.h
         self.segment[ids] = seg
         self.step_count[ids] = 0
