@@ -19,6 +19,7 @@ from abstractor.contracts.backend import Backend
 from abstractor.contracts.derived import Derived
 from abstractor.data.reader import Dataset
 from abstractor.dynamics.projection import Projection
+from abstractor.env.provider import Layout
 from abstractor.errors import UsageError
 from abstractor.spec import AbstractionSpec
 
@@ -54,6 +55,34 @@ class Segment:
     def length(self) -> int:
         """Samples after the history."""
         return self.z.shape[0] - self.history
+
+
+def check_segments(segments: Sequence[Segment], layout: Layout, task: str, min_history: int = 1) -> int:
+    """Check that `segments` fit a task on `layout`; returns their shared history.
+
+    Raises:
+        UsageError: no segments, differing or too short histories, a regime the layout lacks, a missing
+            derived entry, or state / action widths unlike the layout's.
+    """
+    if not segments:
+        raise UsageError(f"{task} needs at least one segment")
+    histories = {s.history for s in segments}
+    if len(histories) != 1 or min(histories) < min_history:
+        raise UsageError(
+            f"the segments of {task} must share one history of >= {min_history} samples, got {sorted(histories)}"
+        )
+    for k, s in enumerate(segments):
+        if s.regime not in layout.regimes:
+            raise UsageError(f"segment {k} ({s.source}) has regime '{s.regime}', not one of {layout.regimes}")
+        missing = [name for name in layout.derived if name not in s.derived]
+        if missing:
+            raise UsageError(f"segment {k} ({s.source}) lacks the derived entries {missing}")
+        if s.z.shape[1] != len(layout.state) or s.a.shape[1] != len(layout.action):
+            raise UsageError(
+                f"segment {k} ({s.source}) has {s.z.shape[1]} states and {s.a.shape[1]} actions; the "
+                f"layout has {len(layout.state)} and {len(layout.action)}"
+            )
+    return histories.pop()
 
 
 def integrate_all(derived: DerivedPlugins, z: torch.Tensor, a: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -69,7 +69,7 @@ from abstractor import registry as reg
 from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import Task
 from abstractor.env.provider import Layout, Provider, WarmStart
-from abstractor.env.references import Segment
+from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
 from plugins.derived.arm_fk import arm_kinematics
 from plugins.tracked.arm import JOINTS, LOWER, UPPER
@@ -310,27 +310,7 @@ class ArmReach(Task):
 
     def _load_segments(self, segments: Sequence[Segment]) -> None:
         layout = self.layout
-        if not segments:
-            raise UsageError("arm_reach needs at least one warm-start segment")
-        histories = {s.history for s in segments}
-        if len(histories) != 1 or min(histories) < 2:
-            raise UsageError(
-                f"the warm-start segments must share one history of >= 2 samples, got {histories}"
-            )
-        self.h = h = histories.pop()
-        for k, s in enumerate(segments):
-            if s.regime not in layout.regimes:
-                raise UsageError(
-                    f"segment {k} ({s.source}) has regime '{s.regime}', not one of {layout.regimes}"
-                )
-            missing = [name for name in layout.derived if name not in s.derived]
-            if missing:
-                raise UsageError(f"segment {k} ({s.source}) lacks the derived entries {missing}")
-            if s.z.shape[1] != len(layout.state) or s.a.shape[1] != len(layout.action):
-                raise UsageError(
-                    f"segment {k} ({s.source}) has {s.z.shape[1]} states and {s.a.shape[1]} actions; the "
-                    f"layout has {len(layout.state)} and {len(layout.action)}"
-                )
+        self.h = h = check_segments(segments, layout, "arm_reach", min_history=2)
         dev = self.device
         self.ref_z = torch.stack([s.z[:h] for s in segments]).double().to(dev)  # (S, h, n_state)
         self.ref_a = torch.stack([s.a[:h] for s in segments]).double().to(dev)  # (S, h, n_action)

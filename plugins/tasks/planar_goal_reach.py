@@ -56,7 +56,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from abstractor import registry as reg
 from abstractor.contracts.task import Battery, Task
 from abstractor.env.provider import Layout, Provider, WarmStart
-from abstractor.env.references import Segment
+from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
 from plugins.tasks.trajectory_tracking import POSE_OUTPUTS, world_to_body
 
@@ -246,19 +246,7 @@ class PlanarGoalReach(Task):
 
     def _load_segments(self, segments: Sequence[Segment]) -> None:
         p, layout = self.params, self.layout
-        if not segments:
-            raise UsageError("planar_goal_reach needs at least one warm-start segment")
-        histories = {s.history for s in segments}
-        if len(histories) != 1:
-            raise UsageError(f"the warm-start segments must share one history, got {sorted(histories)}")
-        self.h = histories.pop()
-        for k, s in enumerate(segments):
-            if s.regime not in layout.regimes:
-                raise UsageError(
-                    f"segment {k} ({s.source}) has regime '{s.regime}', not one of {layout.regimes}"
-                )
-            if p.pose not in s.derived:
-                raise UsageError(f"segment {k} ({s.source}) lacks the derived entry '{p.pose}'")
+        self.h = check_segments(segments, layout, "planar_goal_reach")
         speed = torch.stack([s.z[self.h - 1, self.velocity_columns[:2]].double().norm() for s in segments])
         slow = (speed < p.max_start_speed).nonzero().flatten()
         if len(slow) == 0:

@@ -59,7 +59,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from abstractor import registry as reg
 from abstractor.contracts.task import Task
 from abstractor.env.provider import Layout, Provider, WarmStart
-from abstractor.env.references import Segment
+from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
 
 POSE_OUTPUTS = ("x", "y", "yaw")
@@ -308,31 +308,12 @@ class TrajectoryTracking(Task):
 
     def _load_segments(self, segments: Sequence[Segment]) -> None:
         p, layout = self.params, self.layout
-        if not segments:
-            raise UsageError("trajectory_tracking needs at least one reference segment")
-        histories = {s.history for s in segments}
-        if len(histories) != 1 or min(histories) < 1:
-            raise UsageError(
-                f"the reference segments must share one history of >= 1 samples, got {histories}"
-            )
-        self.h = histories.pop()
+        self.h = check_segments(segments, layout, "trajectory_tracking")
         for k, s in enumerate(segments):
-            if s.regime not in layout.regimes:
-                raise UsageError(
-                    f"segment {k} ({s.source}) has regime '{s.regime}', not one of {layout.regimes}"
-                )
             if s.length < p.action_repeat:
                 raise UsageError(
                     f"segment {k} ({s.source}) has {s.length} samples after its history, fewer than one "
                     f"policy step of {p.action_repeat}; lengthen the references (reference_s)"
-                )
-            missing = [name for name in layout.derived if name not in s.derived]
-            if missing:
-                raise UsageError(f"segment {k} ({s.source}) lacks the derived entries {missing}")
-            if s.z.shape[1] != len(layout.state) or s.a.shape[1] != len(layout.action):
-                raise UsageError(
-                    f"segment {k} ({s.source}) has {s.z.shape[1]} states and {s.a.shape[1]} actions; the "
-                    f"layout has {len(layout.state)} and {len(layout.action)}"
                 )
         dev = self.device
         total = max(s.z.shape[0] for s in segments)
