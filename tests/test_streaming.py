@@ -11,7 +11,12 @@ from abstractor.env.nrd_provider import NRDProvider
 from abstractor.env.provider import WarmStart
 from abstractor.errors import UsageError
 from abstractor.spec import load_spec
-from plugins.models.transformer import CausalTransformer, CausalTransformerParams, TransformerStreamer
+from plugins.models.transformer import (
+    SLOT_MAJOR_MAX,
+    CausalTransformer,
+    CausalTransformerParams,
+    TransformerStreamer,
+)
 from tests.conftest import ROOT
 
 
@@ -71,8 +76,10 @@ def test_streamed_rollout_of_the_hmmwv_default_model_equals_a_full_forward_pass(
 
 
 @torch.no_grad()
-def test_a_restarted_sequence_forgets_its_past_and_the_others_are_untouched() -> None:
-    model = small()
+@pytest.mark.parametrize("window", [4, 14])  # a slot-major and a batch-major cache
+def test_a_restarted_sequence_forgets_its_past_and_the_others_are_untouched(window: int) -> None:
+    model = small(window=window)
+    assert make_streamer(model, 1).slot_major == (window <= SLOT_MAJOR_MAX)  # type: ignore[attr-defined]
     generator = torch.Generator().manual_seed(2)
     seq = torch.randn(3, 60, model.token_dim, generator=generator)
     fresh = torch.randn(1, 30, model.token_dim, generator=generator)
@@ -161,13 +168,14 @@ def test_cuda_graph_replay_equals_eager_streaming() -> None:
 
 
 @torch.no_grad()
-def test_the_graph_safe_step_indexes_the_cache_from_the_device_counter_identically() -> None:
-    model = small(window=5)
+@pytest.mark.parametrize("window", [5, 14])
+def test_the_graph_safe_step_indexes_the_cache_from_the_device_counter_identically(window: int) -> None:
+    model = small(window=window)
     tokens = torch.randn(2, 50, model.token_dim, generator=torch.Generator().manual_seed(6))
     outs = []
     for graph_safe in (False, True):
         streamer = make_streamer(model, 2)
-        assert isinstance(streamer, TransformerStreamer) and streamer.ring == 16
+        assert isinstance(streamer, TransformerStreamer) and streamer.ring == (5 if window == 5 else 16)
         streamer.graph_safe = graph_safe
         streamer.reset(torch.arange(2), tokens[:, :3])
         outs.append(torch.stack([streamer.step(tokens[:, t]) for t in range(3, 50)], dim=1))

@@ -300,6 +300,10 @@ class CausalTransformer(DynamicsModel):
         return self.head(self.ln_final(x))  # (batch, time, n_state)
 
 
+SLOT_MAJOR_MAX = 12
+"""Longest window streamed from a slot-major cache (measured crossover on a 2-core AVX-512 CPU)."""
+
+
 class TransformerStreamer(Streamer):
     """Exact one-token-per-step inference for a rotary, banded `CausalTransformer`.
 
@@ -309,8 +313,17 @@ class TransformerStreamer(Streamer):
     history tokens owns positions t-h..t-1 (its prefix is run once through the full forward pass) and
     attends to no slot older than its restart. Caches are kept in the model's device and dtype.
 
-    The ring holds `window` rounded up to a multiple of 16 slots, the slots beyond the window masked:
-    rows of 16 keep the softmax and the small batched matmuls on the CPU's vector path (AVX-512).
+    Two cache layouts, picked by the window (the attention of one query against a few cached keys
+    costs more than all the GEMMs of a small model, so its layout matters):
+
+    - windows up to `SLOT_MAJOR_MAX` slots: slot-major, (layer, slot, batch, head, dim), exactly
+      `window` slots. A step writes one contiguous slab per layer and attends by a broadcast multiply
+      and reduce over the slots: on the CPU half the cost of batch·heads tiny matmuls at window 8.
+    - longer windows: batch-major, (layer, batch, head, slot, dim), `window` rounded up to a multiple
+      of 16 slots with the extra slots masked (rows of 16 keep the softmax and the small batched
+      matmuls on the CPU's vector path); the matmuls cost the same up to 32 slots and the broadcast
+      would grow with the window.
+
     With `graph_safe` the slot is indexed from the device counter (for CUDA-graph capture); otherwise
     from a host copy of it, which is cheaper on the CPU.
 
@@ -327,8 +340,13 @@ class TransformerStreamer(Streamer):
         self.model, self.batch = model, batch
         self.window, self.heads, self.head_dim = p.window, p.n_head, p.n_embd // p.n_head
         self.receptive = model.receptive_field or 1
-        self.ring = -(-p.window // 16) * 16
-        shape = (p.n_layer, batch, p.n_head, self.ring, self.head_dim)
+        self.slot_major = p.window <= SLOT_MAJOR_MAX
+        if self.slot_major:
+            self.ring = p.window
+            shape: tuple[int, ...] = (p.n_layer, self.ring, batch, p.n_head, self.head_dim)
+        else:
+            self.ring = -(-p.window // 16) * 16
+            shape = (p.n_layer, batch, p.n_head, self.ring, self.head_dim)
         self.keys = torch.zeros(shape, device=device, dtype=weight.dtype)
         self.values = torch.zeros_like(self.keys)
         self.start = torch.zeros(batch, dtype=torch.long, device=device)
@@ -347,8 +365,9 @@ class TransformerStreamer(Streamer):
     def reset(self, ids: torch.Tensor, history: torch.Tensor) -> None:
         ids = ids.to(self.start.device)
         keep = min(history.shape[1], self.receptive - 1)
-        self.keys[:, ids] = 0.0
-        self.values[:, ids] = 0.0
+        batch_dim = 2 if self.slot_major else 1
+        self.keys.index_fill_(batch_dim, ids, 0.0)
+        self.values.index_fill_(batch_dim, ids, 0.0)
         self.start[ids] = self.pos - keep
         if keep == 0 or len(ids) == 0:
             return
@@ -358,9 +377,12 @@ class TransformerStreamer(Streamer):
         offsets = torch.arange(-stored, 0, device=ids.device)
         slots = torch.remainder(self.pos + offsets, self.ring)
         for layer, (k, v) in enumerate(kv):  # (n, H, keep, D)
-            # Advanced indices (ids, slots) around a slice put their dims first: (n, stored, H, D).
-            self.keys[layer][ids[:, None], :, slots[None, :]] = k[:, :, -stored:].transpose(1, 2)
-            self.values[layer][ids[:, None], :, slots[None, :]] = v[:, :, -stored:].transpose(1, 2)
+            if self.slot_major:  # indexed by (slots, ids) the cache takes (stored, n, H, D)
+                self.keys[layer][slots[:, None], ids[None, :]] = k[:, :, -stored:].permute(2, 0, 1, 3)
+                self.values[layer][slots[:, None], ids[None, :]] = v[:, :, -stored:].permute(2, 0, 1, 3)
+            else:  # advanced indices (ids, slots) around a slice put their dims first: (n, stored, H, D)
+                self.keys[layer][ids[:, None], :, slots[None, :]] = k[:, :, -stored:].transpose(1, 2)
+                self.values[layer][ids[:, None], :, slots[None, :]] = v[:, :, -stored:].transpose(1, 2)
 
     @torch.no_grad()
     def step(self, tokens: torch.Tensor) -> torch.Tensor:
@@ -372,7 +394,9 @@ class TransformerStreamer(Streamer):
         held = t - torch.remainder(t - self.slots, self.ring)  # position in each slot after this write
         valid = (held[None, :] >= self.start[:, None]) & (held > t - self.window)[None, :]  # (B, ring)
         bias = torch.zeros(valid.shape, dtype=self.keys.dtype, device=valid.device)
-        bias = bias.masked_fill_(~valid, float("-inf"))[:, None, None, :]  # (B, 1, 1, ring)
+        bias = bias.masked_fill_(~valid, float("-inf"))
+        # (ring, B, 1) against slot-major caches, (B, 1, 1, ring) against batch-major ones.
+        bias = bias.t()[:, :, None] if self.slot_major else bias[:, None, None, :]
         x = m.embed(tokens.to(self.keys.dtype))  # (B, n_embd)
         blocks: list[Block] = list(m.blocks)  # type: ignore[arg-type]
         for layer, block in enumerate(blocks):
@@ -380,21 +404,35 @@ class TransformerStreamer(Streamer):
             # (a few thousand numbers) instead of into 2·B·n_embd activations.
             weight, bias_qkv = self._rotated_qkv(block.attn.qkv, cos, sin)
             qkv = F.linear(block.ln_attn(x), weight, bias_qkv).view(batch, 3, self.heads, self.head_dim)
-            keys, values = self.keys[layer], self.values[layer]  # (B, H, ring, D)
-            if self.graph_safe:
-                keys.index_copy_(2, slot, qkv[:, 1, :, None])
-                values.index_copy_(2, slot, qkv[:, 2, :, None])
-            else:
-                keys[:, :, self.t % self.ring] = qkv[:, 1]
-                values[:, :, self.t % self.ring] = qkv[:, 2]
-            # One query per head against the cached keys (batched matmuls; no copies of the cache).
-            scores = torch.matmul(qkv[:, 0, :, None, :], keys.transpose(-1, -2)) + bias  # (B, H, 1, ring)
-            y = scores.softmax(dim=-1) @ values  # (B, H, 1, D)
+            y = self._attend(layer, qkv, slot, bias)  # (B, H, D)
             x = _linear_residual(x, y.reshape(batch, width), block.attn.proj)
             x = _linear_residual(x, F.gelu(block.mlp.up(block.ln_mlp(x))), block.mlp.down)
         self.pos.add_(1)
         self.t += 1
         return m.head(m.ln_final(x))  # (B, n_state)
+
+    def _attend(self, layer: int, qkv: torch.Tensor, slot: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        """Write this step's key and value into `layer`'s cache; the query's attention, (B, H, D)."""
+        keys, values = self.keys[layer], self.values[layer]
+        if self.slot_major:  # (ring, B, H, D)
+            if self.graph_safe:
+                keys.index_copy_(0, slot, qkv[None, :, 1])
+                values.index_copy_(0, slot, qkv[None, :, 2])
+            else:
+                keys[self.t % self.ring] = qkv[:, 1]
+                values[self.t % self.ring] = qkv[:, 2]
+            scores = torch.linalg.vecdot(keys, qkv[:, 0], dim=-1) + bias  # (ring, B, H)
+            return (scores.softmax(dim=0)[..., None] * values).sum(dim=0)
+        # (B, H, ring, D)
+        if self.graph_safe:
+            keys.index_copy_(2, slot, qkv[:, 1, :, None])
+            values.index_copy_(2, slot, qkv[:, 2, :, None])
+        else:
+            keys[:, :, self.t % self.ring] = qkv[:, 1]
+            values[:, :, self.t % self.ring] = qkv[:, 2]
+        # One query per head against the cached keys (batched matmuls; no copies of the cache).
+        scores = torch.matmul(qkv[:, 0, :, None, :], keys.transpose(-1, -2)) + bias  # (B, H, 1, ring)
+        return (scores.softmax(dim=-1) @ values)[:, :, 0]
 
     def _rotated_qkv(
         self, qkv: nn.Linear, cos: torch.Tensor, sin: torch.Tensor
