@@ -13,7 +13,10 @@ regimes:
     backend: {mode: drive, terrain: flat}
 sample_dt: 0.02
 state:
-  - {name: vx, signal: chassis.vel_body.x}
+  # The M113 has no reverse gear: at rest it stays put (its data never rolls back faster than 0.13 m/s,
+  # on settling). Left free, the NRD let a steered standstill drift backwards through zero (-0.34 m/s
+  # after 2 s) and PPO learned to "reverse" to goals behind, which the simulator cannot.
+  - {name: vx, signal: chassis.vel_body.x, bounds: [0.0, null]}
   - {name: vy, signal: chassis.vel_body.y}
   - {name: wz, signal: chassis.ang_vel_body.z}
 action:
@@ -54,8 +57,7 @@ selection:
   episodes_per_regime: 12
 task:
   plugin: planar_goal_reach
-  # The M113 has no reverse: its data never rolls backwards, so neither may the policy (see the task).
-  params: {action_repeat: 5, max_steps: 300, min_forward_speed: -0.2}
+  params: {action_repeat: 5, max_steps: 300}
 learner:
   plugin: rsl_rl.ppo
   # CPU-sized: 512 envs (the paper: 2,048 envs, 1,500 iterations, in `paper`).

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import json
+import math
+
 import pytest
 import torch
 
+from abstractor.dynamics.evaluate import open_loop
 from abstractor.dynamics.projection import Normalization, Projection
 from abstractor.dynamics.streaming import RecomputeStreamer, make_streamer
 from abstractor.env.nrd_provider import NRDProvider
@@ -150,6 +154,35 @@ def test_nrd_provider_streams_and_recomputes_the_same_dynamics() -> None:
     assert type(NRDProvider(model, projection, norm, {}, ("flat",), 1, 0.01).streamer) is TransformerStreamer
     torch.testing.assert_close(paths[0], paths[1], atol=1e-5, rtol=0)
     assert paths[0].std() > 0
+
+
+@torch.no_grad()
+def test_state_bounds_clip_nrd_rollouts_in_the_provider_and_open_loop() -> None:
+    model = small(window=4, layers=2)
+    bounded = Projection(("x", "y", "z"), ("s.x", "s.y", "s.z"), (False,) * 3, ("u", "v"), ("c.u", "c.v"),
+                         (-1.0, -1.0), (1.0, 1.0), {"flat": (1.0,)}, state_low=(-0.05, -math.inf, -math.inf),
+                         state_high=(math.inf, math.inf, 0.2))  # fmt: skip
+    old = {k: v for k, v in json.loads(bounded.to_json()).items() if k not in ("state_low", "state_high")}
+    free = Projection.from_json(json.dumps(old))  # a checkpoint written before bounds existed
+    assert free.state_bounds() is None and Projection.from_json(bounded.to_json()) == bounded
+    # A model drifting -x and +z by a constant every step.
+    norm = Normalization((0.0,) * 3, (1.0,) * 3, (0.0, 0.0), (1.0, 1.0), (-0.01, 0.0, 0.01), (1e-6,) * 3,
+                         {"flat": (1.0,) * 3})  # fmt: skip
+    warm = WarmStart(z=torch.zeros(2, 12, 3), a=torch.zeros(2, 12, 2), regime=torch.zeros(2, dtype=torch.long),
+                     derived={}, seed=torch.zeros(2, dtype=torch.long))  # fmt: skip
+    ends = []
+    for projection in (free, bounded):
+        provider = NRDProvider(model, projection, norm, {}, ("flat",), 2, 0.01)
+        provider.reset(torch.arange(2), warm)
+        for _ in range(40):
+            provider.step(torch.zeros(2, 2))
+        ends.append(provider.z.clone())
+    torch.testing.assert_close(ends[0][:, 0], torch.full((2,), -0.4), atol=1e-3, rtol=0)
+    torch.testing.assert_close(ends[1][:, 0], torch.full((2,), -0.05), atol=1e-6, rtol=0)  # clipped at low
+    torch.testing.assert_close(ends[1][:, 2], torch.full((2,), 0.2), atol=1e-6, rtol=0)  # and at high
+    pred = open_loop(model, norm, torch.zeros(2, 48, 3), torch.zeros(2, 48, 2), (1.0,), seed_len=8, steps=40,
+                     bounds=bounded.state_bounds())  # fmt: skip
+    torch.testing.assert_close(pred[:, -1], ends[1], atol=1e-6, rtol=0)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")

@@ -80,6 +80,7 @@ def open_loop(
     seed_len: int,
     steps: int,
     mode: Mode = "auto",
+    bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Roll the model open-loop from recorded history, driven by recorded actions.
 
@@ -90,6 +91,7 @@ def open_loop(
         steps: Predicted steps.
         mode: How the model is stepped (`abstractor.dynamics.streaming.make_streamer`); streaming and
             recomputing the receptive field give the same rollout.
+        bounds: (low, high) each predicted state is clipped into (`Projection.state_bounds`).
 
     Returns:
         Seed states followed by predictions. Shape: (E, seed_len + steps, n_state).
@@ -108,6 +110,8 @@ def open_loop(
     for t in range(seed_len - 1, seed_len - 1 + steps):
         delta = streamer.step(tokens(t, t + 1)[:, 0]) * stats["delta_std"] + stats["delta_mean"]
         pred[:, t + 1] = pred[:, t] + delta
+        if bounds is not None:
+            pred[:, t + 1] = torch.minimum(torch.maximum(pred[:, t + 1], bounds[0]), bounds[1])
     return pred
 
 
@@ -177,7 +181,8 @@ def evaluate_rollouts(
         if pad > 0:
             z = torch.cat([z, z[:, -1:].expand(-1, pad, -1)], dim=1)
             a = torch.cat([a, torch.zeros(a.shape[0], pad, a.shape[2])], dim=1)
-        pred = open_loop(model, norm, z, a, projection.context_codes[regime], seed_len, n)
+        pred = open_loop(model, norm, z, a, projection.context_codes[regime], seed_len, n,
+                         bounds=projection.state_bounds())  # fmt: skip
         truth = z[:, : seed_len + n]
         pred_xy = integrate(
             plugin, torch.cat([pred, a[:, : seed_len + n]], -1)[..., columns].double(), seed_len

@@ -7,6 +7,7 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import torch
 
 from abstractor.data.reader import Dataset
 from abstractor.errors import UsageError
@@ -29,6 +30,8 @@ class Projection:
         action_high: Upper bound of each action.
         context_codes: Regime name -> its context code (concatenated one-hots). Empty codes when the
             spec has no context.
+        state_low: Lower bound of each state channel (-inf: none); empty when no channel is bounded.
+        state_high: Upper bound of each state channel (inf: none); empty like state_low.
     """
 
     state_names: tuple[str, ...]
@@ -39,6 +42,8 @@ class Projection:
     action_low: tuple[float, ...]
     action_high: tuple[float, ...]
     context_codes: dict[str, tuple[float, ...]]
+    state_low: tuple[float, ...] = ()
+    state_high: tuple[float, ...] = ()
 
     @property
     def n_state(self) -> int:
@@ -86,6 +91,12 @@ class Projection:
             bounds = act.range or catalog[act.signal].bounds or (-np.inf, np.inf)
             low.append(float(bounds[0]))
             high.append(float(bounds[1]))
+        state_low: tuple[float, ...] = ()
+        state_high: tuple[float, ...] = ()
+        if any(c.bounds is not None for c in spec.state):
+            sides = [c.bounds or (None, None) for c in spec.state]
+            state_low = tuple(-np.inf if lo is None else float(lo) for lo, _ in sides)
+            state_high = tuple(np.inf if hi is None else float(hi) for _, hi in sides)
         codes: dict[str, tuple[float, ...]] = {}
         for name, regime in spec.regimes.items():
             code: list[float] = []
@@ -101,7 +112,16 @@ class Projection:
             action_low=tuple(low),
             action_high=tuple(high),
             context_codes=codes,
+            state_low=state_low,
+            state_high=state_high,
         )
+
+    def state_bounds(self, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(low, high) of the state channels as float32 tensors, or None when none is bounded."""
+        if not self.state_low:
+            return None
+        low = torch.tensor(self.state_low, dtype=torch.float32, device=device)
+        return low, torch.tensor(self.state_high, dtype=torch.float32, device=device)
 
     def project(self, dataset: Dataset, episode_id: int) -> tuple[np.ndarray, np.ndarray]:
         """The state and action series of one episode, circular channels unwrapped.

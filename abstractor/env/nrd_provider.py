@@ -57,6 +57,7 @@ class NRDProvider(Provider):
                                   device=self.device).reshape(len(regimes), projection.n_context)  # fmt: skip
         self.plugins = dict(derived)
         n = projection.n_state
+        self.bounds = projection.state_bounds(self.device)
         self.z = torch.zeros(num_envs, n, device=self.device)
         self.regime = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.failed = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
@@ -98,6 +99,8 @@ class NRDProvider(Provider):
         s = self.stats
         out = self.streamer.step(self.tokens(self.z, action, self.regime)).to(self.z.dtype)
         z_next = self.z + out * s["delta_std"] + s["delta_mean"]
+        if self.bounds is not None:  # the spec's physical state bounds
+            z_next = torch.minimum(torch.maximum(z_next, self.bounds[0]), self.bounds[1])
         bad = ~torch.isfinite(z_next).all(dim=1)
         self.failed |= bad
         # In place: rsl-rl steps under inference mode, so buffers must not be replaced.

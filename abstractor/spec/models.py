@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Identifier = Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)]
 PositiveInt = Annotated[int, Field(gt=0)]
@@ -130,6 +130,23 @@ class Channel(SignalChannel):
         default=None,
         description="Unwrap per episode before differencing; defaults to the signal's catalog entry.",
     )
+    bounds: tuple[float | None, float | None] | None = Field(
+        default=None,
+        description="Physical [low, high] of the channel (null: that side unbounded). NRD rollouts (open "
+        "loop, policy training) clip every predicted state into it, e.g. the forward speed of a vehicle "
+        "without a reverse gear, which a learned model would otherwise let drift through zero at rest.",
+        exclude_if=lambda bounds: bounds is None,  # unset: not dumped, so older stage keys still hold
+    )
+
+    @model_validator(mode="after")
+    def _ordered_bounds(self) -> Channel:
+        if self.bounds is not None:
+            low, high = self.bounds
+            if low is None and high is None:
+                raise ValueError("bounds names at least one side (low or high); omit it for none")
+            if low is not None and high is not None and not low < high:
+                raise ValueError(f"bounds low {low} must be below high {high}")
+        return self
 
 
 class ActionChannel(SignalChannel):
