@@ -31,6 +31,7 @@ from abstractor.dynamics.checkpoint import build_model, load_model
 from abstractor.dynamics.streaming import make_streamer
 from abstractor.env.build import build_backend
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 from abstractor.spec import AbstractionSpec
 
 Say = Callable[[str], None]
@@ -208,9 +209,9 @@ def backend_steps(spec: AbstractionSpec, seconds: float, say: Say = _quiet) -> d
     info = reg.excitations.get(section.plugin)
     out = {}
     for name, regime in spec.regimes.items():
-        sim = backend.make(backend.regime_params.model_validate(regime.backend), 0, spec.sample_dt)
+        sim = backend.make(validate_params(backend.regime_params, regime.backend), 0, spec.sample_dt)
         sim.reset()
-        params = info.params.model_validate({**section.params, **regime.excitation})
+        params = validate_params(info.params, {**section.params, **regime.excitation})
         maneuver = info.obj(params).episode(np.random.default_rng(0), commands, spec.sample_dt)
         warmup = round(1.0 / spec.sample_dt)
         for command in maneuver.commands[:warmup]:

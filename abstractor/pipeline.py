@@ -17,6 +17,7 @@ from abstractor.dynamics.train import selected_checkpoint, train
 from abstractor.env.build import build_backend
 from abstractor.env.learn import learn
 from abstractor.env.transfer import transfer
+from abstractor.registry import validate_params
 from abstractor.report.html import learning_curve, table_html, write_report
 from abstractor.spec import AbstractionSpec
 
@@ -30,7 +31,7 @@ def backend_steps_per_second(spec: AbstractionSpec, seconds: float = 1.0) -> dic
     )
     out = {}
     for name, regime in spec.regimes.items():
-        sim = backend.make(backend.regime_params.model_validate(regime.backend), 0, spec.sample_dt)
+        sim = backend.make(validate_params(backend.regime_params, regime.backend), 0, spec.sample_dt)
         sim.reset()
         for _ in range(20):
             sim.step(mid)

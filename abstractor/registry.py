@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import json
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any, Generic, TypeVar
@@ -21,6 +22,20 @@ from pydantic import BaseModel, ConfigDict
 from abstractor.errors import UsageError, did_you_mean
 
 ENTRY_POINT_GROUP = "abstractor.plugins"
+
+
+ParamsT = TypeVar("ParamsT", bound=BaseModel)
+
+
+def validate_params(model: type[ParamsT], params: Mapping[str, Any]) -> ParamsT:
+    """Plugin `params` validated by `model` in JSON mode, as the spec checker validates them.
+
+    Resolved specs hold params in JSON form (lists, not tuples); strict models accept those only in
+    JSON mode, so every stage must validate the same way the checker did.
+    """
+    return model.model_validate_json(json.dumps(dict(params)))
+
+
 BUILTIN_DISTRIBUTION = "abstractor"
 KINDS = ("backend", "excitation", "derived", "model", "task", "shield", "learner")
 

@@ -10,6 +10,7 @@ from rich.table import Table
 from abstractor import registry as reg
 from abstractor.cli.common import console, handles_errors
 from abstractor.errors import UsageError, did_you_mean
+from abstractor.registry import validate_params
 
 app = typer.Typer(help="List and describe registered plugins.", no_args_is_help=True)
 
@@ -65,7 +66,7 @@ def show(
             )
         console.print(table)
         if info.kind == "backend":
-            catalog = info.obj(info.params.model_validate({})).catalog()
+            catalog = info.obj(validate_params(info.params, {})).catalog()
             signals = Table(title=f"signal catalog ({len(catalog)} signals)")
             for column in ("signal", "kind", "unit", "description"):
                 signals.add_column(column, overflow="fold")

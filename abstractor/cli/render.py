@@ -13,6 +13,7 @@ from abstractor import registry as reg
 from abstractor.cli.common import console, handles_errors
 from abstractor.cli.spec import OverrideOpt, ProfileOpt, SpecPath
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 from abstractor.spec import load_spec
 
 
@@ -31,7 +32,7 @@ def render(
 
     resolved = load_spec(spec, profile, override or [])
     info = reg.backends.get(resolved.backend.plugin)
-    backend = info.obj(info.params.model_validate(resolved.backend.params))
+    backend = info.obj(validate_params(info.params, resolved.backend.params))
     commands = backend.catalog().of_kind("command")
     excitation = None
     if resolved.collection is not None:
@@ -39,11 +40,11 @@ def render(
         excitation_info = reg.excitations.get(section.plugin)
     out.mkdir(parents=True, exist_ok=True)
     for name, regime in resolved.regimes.items():
-        sim = backend.make(backend.regime_params.model_validate(regime.backend), seed, resolved.sample_dt)
+        sim = backend.make(validate_params(backend.regime_params, regime.backend), seed, resolved.sample_dt)
         sim.reset()
         steps = round(seconds / resolved.sample_dt)
         if resolved.collection is not None:
-            params = excitation_info.params.model_validate({**section.params, **regime.excitation})
+            params = validate_params(excitation_info.params, {**section.params, **regime.excitation})
             excitation = excitation_info.obj(params)
             maneuver = excitation.episode(np.random.default_rng(seed), commands, resolved.sample_dt).commands
         else:

@@ -9,7 +9,6 @@ whatever the number of workers and the order in which episodes finish.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -21,6 +20,7 @@ from abstractor import registry as reg
 from abstractor.contracts.backend import Backend, Simulation
 from abstractor.contracts.excitation import Excitation
 from abstractor.errors import AbstractorError, UsageError
+from abstractor.registry import validate_params
 from abstractor.spec.models import AbstractionSpec, Collection
 
 Split = Literal["train", "val"]
@@ -111,11 +111,6 @@ class EpisodeResult:
 
 class _Discard(Exception):
     """An attempt produced data that must not be kept."""
-
-
-def validate_params(model: type[BaseModel], params: dict[str, object]) -> BaseModel:
-    """`params` validated by `model` in JSON mode, like the spec loader (lists become tuples)."""
-    return model.model_validate_json(json.dumps(params))
 
 
 class EpisodeRunner:

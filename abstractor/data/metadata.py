@@ -24,8 +24,9 @@ from abstractor.data.dataset import (
     episode_name,
     read_episode,
 )
-from abstractor.data.episodes import PlannedEpisode, episode_seed, validate_params
+from abstractor.data.episodes import PlannedEpisode, episode_seed
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 from abstractor.runs import (
     COLLECTION_EXCLUDED,
     COLLECTION_SECTIONS,

@@ -18,6 +18,7 @@ from abstractor import registry as reg
 from abstractor.contracts.model import DynamicsModel
 from abstractor.dynamics.projection import Normalization, Projection
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 
 FORMAT = "abstractor.nrd/1"
 
@@ -106,7 +107,7 @@ def build_model(plugin: str, params: dict[str, Any], projection: Projection) -> 
     """Instantiate a model plugin for a projection's dimensions."""
     info = reg.models.get(plugin)
     model = info.obj(
-        info.params.model_validate(params), projection.n_state, projection.n_action, projection.n_context
+        validate_params(info.params, params), projection.n_state, projection.n_action, projection.n_context
     )
     if not isinstance(model, DynamicsModel):
         raise UsageError(f"model plugin '{plugin}' did not build a DynamicsModel")

@@ -25,6 +25,7 @@ from abstractor.dynamics.projection import Normalization, Projection
 from abstractor.dynamics.sampler import EpisodeCache, make_tokens
 from abstractor.dynamics.streaming import Mode, make_streamer
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 from abstractor.spec import AbstractionSpec
 
 
@@ -121,7 +122,7 @@ def trajectory_plugin(spec: AbstractionSpec) -> tuple[str, Derived, list[str], l
     for name in names:
         section = spec.derived[name]
         info = reg.derived.get(section.plugin)
-        plugin: Derived = info.obj(info.params.model_validate(section.params), spec.sample_dt)
+        plugin: Derived = info.obj(validate_params(info.params, section.params), spec.sample_dt)
         outputs = plugin.outputs()
         if "x" in outputs and "y" in outputs:
             positions = [outputs.index(k) for k in ("x", "y", "z") if k in outputs]

@@ -12,6 +12,7 @@ from abstractor.contracts.derived import Derived
 from abstractor.dynamics.projection import Projection
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 from abstractor.spec import AbstractionSpec
 
 
@@ -80,7 +81,7 @@ class BackendProvider(Provider):
             if self.sims[env] is not None:
                 self.sims[env].close()
             regime = self.layout.regimes[int(warm.regime[k])]
-            params = self.backend.regime_params.model_validate(self.spec.regimes[regime].backend)
+            params = validate_params(self.backend.regime_params, self.spec.regimes[regime].backend)
             sim = self.backend.make(params, int(warm.seed[k]), self.spec.sample_dt)
             sim.reset()
             self.sims[env] = sim

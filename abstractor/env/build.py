@@ -15,6 +15,7 @@ from abstractor.dynamics.projection import Projection
 from abstractor.env.provider import Layout
 from abstractor.env.references import Segment
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 from abstractor.spec import AbstractionSpec
 
 
@@ -24,14 +25,14 @@ def derived_plugins(spec: AbstractionSpec, projection: Projection) -> dict[str, 
     out = {}
     for name, section in spec.derived.items():
         info = reg.derived.get(section.plugin)
-        plugin: Derived = info.obj(info.params.model_validate(section.params), spec.sample_dt)
+        plugin: Derived = info.obj(validate_params(info.params, section.params), spec.sample_dt)
         out[name] = (plugin, [names.index(section.inputs[k]) for k in plugin.inputs()])
     return out
 
 
 def build_backend(spec: AbstractionSpec) -> Backend:
     info = reg.backends.get(spec.backend.plugin)
-    backend: Backend = info.obj(info.params.model_validate(spec.backend.params))
+    backend: Backend = info.obj(validate_params(info.params, spec.backend.params))
     return backend
 
 
@@ -40,7 +41,7 @@ def build_shield(spec: AbstractionSpec) -> Shield | None:
     if spec.shield is None:
         return None
     info = reg.shields.get(spec.shield.plugin)
-    shield: Shield = info.obj(info.params.model_validate(spec.shield.params))
+    shield: Shield = info.obj(validate_params(info.params, spec.shield.params))
     return shield
 
 
@@ -56,7 +57,7 @@ def build_task(
     if spec.task is None:
         raise UsageError(f"spec '{spec.name}' has no task section")
     info = reg.tasks.get(spec.task.plugin)
-    params = info.params.model_validate({**spec.task.params, **(overrides or {})})
+    params = validate_params(info.params, {**spec.task.params, **(overrides or {})})
     task: Task = info.obj(
         params, layout, list(segments), num_envs, spec.sample_dt, device or torch.device("cpu")
     )

@@ -33,6 +33,7 @@ from abstractor.env.nrd_provider import NRDProvider
 from abstractor.env.references import Segment, segments_from_dataset
 from abstractor.env.task_env import RslRlVecEnv, TaskEnv
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 from abstractor.runs import COLLECTION_EXCLUDED, run_dir, stage_key
 from abstractor.spec import AbstractionSpec
 
@@ -111,7 +112,7 @@ def learn(
     task = env.task
     learner_section = spec.learner
     info = reg.learners.get(learner_section.plugin)
-    learner: Learner = info.obj(info.params.model_validate(learner_section.params))
+    learner: Learner = info.obj(validate_params(info.params, learner_section.params))
     if say is not None and hasattr(learner, "set_progress"):
         every = max(1, int(learner_section.params.get("iterations", 100)) // 20)
 

@@ -21,6 +21,7 @@ from abstractor.data.reader import Dataset
 from abstractor.dynamics.projection import Projection
 from abstractor.env.provider import Layout
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 from abstractor.spec import AbstractionSpec
 
 DerivedPlugins = Mapping[str, tuple[Derived, list[int]]]
@@ -151,8 +152,8 @@ def record_references(
     commands = catalog.of_kind("command")
     section = spec.collection.excitation
     info = reg.excitations.get(section.plugin)
-    excitation = info.obj(info.params.model_validate({**section.params, **spec.regimes[regime].excitation}))
-    params = backend.regime_params.model_validate(spec.regimes[regime].backend)
+    excitation = info.obj(validate_params(info.params, {**section.params, **spec.regimes[regime].excitation}))
+    params = validate_params(backend.regime_params, spec.regimes[regime].backend)
     state_columns = catalog.indices(projection.state_signals)
     action_columns = [commands.names.index(s) for s in projection.action_signals]
     regime_index = list(spec.regimes).index(regime)

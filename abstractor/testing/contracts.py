@@ -13,6 +13,7 @@ from abstractor.contracts.backend import Backend, Signal, SignalCatalog, Simulat
 from abstractor.contracts.derived import Derived
 from abstractor.contracts.excitation import Excitation, Maneuver
 from abstractor.contracts.model import DynamicsModel
+from abstractor.registry import validate_params
 
 
 class PluginContract:
@@ -27,7 +28,7 @@ class PluginContract:
         return reg.registry(self.kind).get(self.plugin_name)
 
     def validated_params(self) -> BaseModel:
-        return self.info.params.model_validate(self.params)
+        return validate_params(self.info.params, self.params)
 
     def test_registered(self) -> None:
         assert self.plugin_name, "set plugin_name on the contract subclass"
@@ -58,7 +59,7 @@ class BackendContract(PluginContract):
 
     def simulation(self, seed: int = 0) -> Simulation:
         backend = self.backend()
-        sim = backend.make(backend.regime_params.model_validate(self.regime), seed, self.sample_dt)
+        sim = backend.make(validate_params(backend.regime_params, self.regime), seed, self.sample_dt)
         assert isinstance(sim, Simulation)
         sim.reset()
         return sim

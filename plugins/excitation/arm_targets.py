@@ -15,10 +15,8 @@ contact (hull or ground, about 2 s on average) or run their full length, not at 
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from abstractor import registry as reg
 from abstractor.contracts.backend import SignalCatalog
@@ -58,12 +56,6 @@ class ArmTargetsParams(BaseModel):
         default=0.25, ge=0, lt=1, description="Each interval is retarget_s times U(1 - jitter, 1 + jitter)."
     )
     duration_s: float = Field(default=4.0, gt=0, description="Episode length in seconds.")
-
-    @field_validator("joints", "home", "max_step", mode="before")
-    @classmethod
-    def _tuples_from_lists(cls, value: Any) -> Any:
-        # Resolved specs keep params in JSON form (lists), and some stages validate them in Python mode.
-        return tuple(value) if isinstance(value, list) else value
 
     @model_validator(mode="after")
     def _one_per_joint(self) -> ArmTargetsParams:
