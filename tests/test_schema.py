@@ -16,6 +16,9 @@ from abstractor.spec.source import load_tree
 from tests.conftest import ROOT, SPECS
 
 SHIPPED = sorted([*ROOT.glob("specs/**/*.yaml"), *ROOT.glob("examples/**/*.yaml")])
+# Example specs name the plugins of their own distributions, which are not installed in this
+# environment: tests/test_example_plugin.py validates them where they are installed.
+VALIDATED_HERE = [path for path in SHIPPED if path.is_relative_to(ROOT / "specs")]
 GOOD = sorted((SPECS / "good").glob("*.yaml"))
 
 
@@ -53,7 +56,7 @@ def test_schema_validates_spec_files(schema: dict[str, Any], path: Path) -> None
     jsonschema.validate(yaml.safe_load(path.read_text()), schema)
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("path", VALIDATED_HERE, ids=lambda p: str(p.relative_to(ROOT)))
 def test_shipped_specs_validate(path: Path) -> None:
     result = CliRunner().invoke(app, ["spec", "validate", str(path)])
     assert result.exit_code == 0, result.output

@@ -1,0 +1,452 @@
+"""Task `reacher_reach`: bring the reacher's fingertip to a goal point and hold it there, by torque.
+
+Action. The policy's raw outputs (one per joint) become motor controls u = `max_ctrl`·tanh(raw)
+(gymnasium's action, torque = 200 N·m × u), held for `action_repeat` model steps. `max_ctrl`
+matches the excitation's largest doublet, so the policy stays within the torques the NRD saw.
+
+Observation (float32, 4·n + 6 = 14-D for n = 2 joints, in this order)::
+
+    [ cos q, sin q                     2n    q: the state channels `q`
+      q̇ / velocity_scale               n     the state channels `qd`
+      goal / position_scale            2
+      tip / position_scale             2     tip: the derived entry `fk` (x, y)
+      (goal − tip) / error_scale       2
+      last action tanh(raw) ]          n
+
+Reward, per policy step, with d the fingertip's distance to the goal after the step and d₋ before::
+
+    r = exp(−d / distance_scale) + progress_weight·(d₋ − d) − ctrl_weight·‖tanh(raw)‖²
+        − action_rate_weight·‖tanh(raw_t) − tanh(raw_{t−1})‖²
+
+There is no terminal bonus and reaching does not end the episode: the exp term pays for every step
+spent at the goal, so the policy has to brake and hold the tip there. Terminations: a non-finite
+state or tip, or a joint faster than `max_speed` (outside the data the NRD was trained on; the
+exp term is positive, so ending early costs the rest of the episode). Truncation: `max_steps`.
+
+Goals are uniform over the annulus `goal_radius` (m) around the base (inside the 0.21 m reach), at
+least `goal_min_distance` from the start's fingertip. Training resets draw a segment and a goal from
+one `torch.Generator` seeded by `seed`; with `evaluation: true` env i starts from segment
+i mod len(segments) and its goal comes from a generator seeded by (seed, i) alone, so every battery
+of a seed has the same goals.
+
+Transfer batteries: ``goals`` (one episode per evaluation start) and ``hold`` (the same starts and
+goals for twice `max_steps`: does the tip stay on the goal?). A goal is a success when the episode
+ends with the tip within `success_radius`; "reached" counts any step within it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from abstractor import registry as reg
+from abstractor.contracts.task import Battery, Task
+from abstractor.env.provider import Layout, Provider, WarmStart
+from abstractor.env.references import Segment, check_segments
+from abstractor.errors import UsageError
+from abstractor_reacher.kinematics import reacher_kinematics
+from abstractor_reacher.model import JOINTS, LINK0, LINK1
+
+OUTPUTS = ("x", "y")
+CANDIDATES = 16
+"""Goal candidates drawn per env and round of the rejection sampler."""
+MAX_ROUNDS = 100
+
+
+class ReacherReachParams(BaseModel):
+    """Params of `reacher_reach` (defaults: `examples/reacher/specs/reacher.yaml`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    q: list[str] = Field(
+        default_factory=lambda: list(JOINTS), min_length=1, description="Joint-angle state channels (rad)."
+    )
+    qd: list[str] = Field(
+        default_factory=lambda: [f"{joint}_rate" for joint in JOINTS],
+        min_length=1,
+        description="Joint-speed state channels (rad/s), in the order of q.",
+    )
+    ctrl: list[str] = Field(
+        default_factory=lambda: [f"{joint}_ctrl" for joint in JOINTS],
+        min_length=1,
+        description="Action channels of the motor controls, in the order of q; every action channel.",
+    )
+    fk: str = Field(default="tip", description="Derived entry with outputs x, y: the fingertip (m).")
+    limit_signal: str | None = Field(
+        default="reacher.limit",
+        description="Backend signal counted as joint-limit steps in transfer (None: not counted).",
+    )
+    max_ctrl: float = Field(default=0.3, gt=0, le=1, description="u = max_ctrl·tanh(raw).")
+    goal_radius: tuple[float, float] = Field(
+        default=(0.05, 0.19), description="Goals are uniform over this annulus around the base (m)."
+    )
+    goal_min_distance: float = Field(
+        default=0.05, ge=0, description="A goal lies at least this far from the start's fingertip (m)."
+    )
+    success_radius: float = Field(
+        default=0.015, gt=0, description="Success: the episode ends with the tip this close to the goal (m)."
+    )
+    distance_scale: float = Field(default=0.05, gt=0, description="Scale of the exp(−d / s) term (m).")
+    progress_weight: float = Field(default=20.0, ge=0, description="Weight of the progress d₋ − d (m⁻¹).")
+    ctrl_weight: float = Field(default=0.05, ge=0, description="Weight of ‖tanh(raw)‖².")
+    action_rate_weight: float = Field(default=0.02, ge=0, description="Weight of ‖Δ tanh(raw)‖².")
+    max_speed: float = Field(
+        default=20.0, gt=0, description="A joint faster than this (rad/s) terminates the episode."
+    )
+    velocity_scale: float = Field(default=10.0, gt=0, description="Joint-speed observation scale (rad/s).")
+    position_scale: float = Field(default=0.2, gt=0, description="Goal and tip observation scale (m).")
+    error_scale: float = Field(default=0.1, gt=0, description="Goal-minus-tip observation scale (m).")
+    action_repeat: int = Field(default=1, ge=1, description="Model steps one policy action is held for.")
+    max_steps: int = Field(default=75, ge=1, description="Policy steps before an episode is truncated.")
+    reference_s: float = Field(
+        default=0.1, gt=0, description="Seconds of each segment after its warm-start history."
+    )
+    history: int = Field(
+        default=1, ge=1, description="Policy steps of history the pipeline's warm-start length must cover."
+    )
+    seed: int = Field(default=0, description="Seed of the segment and goal draws.")
+    evaluation: bool = Field(
+        default=False,
+        description="Env i starts from segment i mod len(segments), its goal a function of (seed, i) only.",
+    )
+
+    @field_validator("goal_radius", mode="before")
+    @classmethod
+    def _tuple_from_list(cls, value: Any) -> Any:
+        # Resolved specs keep params in JSON form (lists).
+        return tuple(value) if isinstance(value, list) else value
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ReacherReachParams:
+        n = len(self.q)
+        if len(self.qd) != n or len(self.ctrl) != n:
+            raise ValueError(f"qd and ctrl need one entry per joint of q ({n})")
+        low, high = self.goal_radius
+        if not 0 <= low < high <= LINK0 + LINK1:
+            raise ValueError(
+                f"goal_radius must be ordered within the reach {LINK0 + LINK1} m, got {low, high}"
+            )
+        return self
+
+
+def _seed_of(seed: int, env: int) -> int:
+    """A 63-bit seed for env `env` of battery seed `seed`."""
+    state = np.random.SeedSequence([seed & 0xFFFFFFFF, env]).generate_state(2, np.uint64)
+    return int(state[0] >> np.uint64(1))
+
+
+@reg.tasks.register("reacher_reach", params=ReacherReachParams)
+class ReacherReach(Task):
+    """Reach a goal point with the reacher's fingertip and hold it there, with motor torques.
+
+    See the module docstring for the action map, observation, reward, terminations, goals and batteries.
+
+    Args:
+        params: `ReacherReachParams`.
+        layout: Needs the `q` and `qd` state channels, the `ctrl` action channels (all of them) and
+            the `fk` derived entry (x, y).
+        segments: Warm starts sharing one history of ≥ 2 samples.
+        num_envs: Batch size.
+        dt: Seconds per model step.
+        device: Where the buffers live.
+
+    Raises:
+        UsageError: no segments, a channel the layout lacks, inconsistent segments.
+    """
+
+    params: ReacherReachParams
+
+    def __init__(
+        self,
+        params: ReacherReachParams,
+        layout: Layout,
+        segments: Sequence[Segment],
+        num_envs: int,
+        dt: float,
+        device: torch.device,
+    ) -> None:
+        super().__init__(params, layout, segments, num_envs, dt, device)
+        p = params
+        self.n_joints = len(p.q)
+        self.n_actions = self.n_joints
+        self.n_obs = 4 * self.n_joints + 6
+        self.action_repeat, self.max_steps = p.action_repeat, p.max_steps
+        self.kinematics = reacher_kinematics()
+        self.q_columns = [layout.s(name) for name in p.q]
+        self.qd_columns = [layout.s(name) for name in p.qd]
+        self.ctrl_columns = [layout.a(name) for name in p.ctrl]
+        if sorted(self.ctrl_columns) != list(range(len(layout.action))):
+            raise UsageError(
+                f"reacher_reach drives every action channel through ctrl {p.ctrl}; the layout's actions "
+                f"are {list(layout.action)}"
+            )
+        self.tip_columns = [layout.d(p.fk, name) for name in OUTPUTS]
+        self._load_segments(segments)
+        n, dev = num_envs, self.device
+        self.generator = torch.Generator().manual_seed(p.seed)
+        self.goal = torch.zeros(n, 2, device=dev)
+        self.action = torch.zeros(n, self.n_joints, device=dev)
+        self.previous = torch.zeros(n, self.n_joints, device=dev)
+        self.segment = torch.zeros(n, dtype=torch.long, device=dev)
+        self.step_count = torch.zeros(n, dtype=torch.long, device=dev)
+        self.distance = torch.zeros(n, device=dev)
+        self.progress = torch.zeros(n, device=dev)
+        self._evaluation_goals: torch.Tensor | None = None
+
+    def _load_segments(self, segments: Sequence[Segment]) -> None:
+        self.h = h = check_segments(segments, self.layout, "reacher_reach", min_history=2)
+        dev = self.device
+        self.ref_z = torch.stack([s.z[:h] for s in segments]).double().to(dev)
+        self.ref_a = torch.stack([s.a[:h] for s in segments]).double().to(dev)
+        self.ref_derived = {
+            name: torch.stack([s.derived[name][h - 1] for s in segments]).double().to(dev)
+            for name in self.layout.derived
+        }
+        self.segment_regime = torch.tensor(
+            [self.layout.regimes.index(s.regime) for s in segments], device=dev
+        )
+        self.segment_seed = torch.tensor([s.seed for s in segments], dtype=torch.long, device=dev)
+        commands = [s.commands for s in segments]
+        self.commands = [c for c in commands if c is not None] if all(c is not None for c in commands) else []
+        start_q = self.ref_z[:, h - 1][:, self.q_columns].float().cpu()
+        #: The fingertip at each segment's start state, by FK (m). Shape: (S, 2).
+        self.start_tip = self.kinematics.tip(start_q)[:, :2].to(dev)
+
+    # ------------------------------------------------------------------------------------ goals
+
+    def _draw_goals(self, seg: torch.Tensor, generators: Sequence[torch.Generator]) -> torch.Tensor:
+        """One goal per env starting from segments `seg` (shape (n,)), by rejection sampling; (n, 2)."""
+        p = self.params
+        n = len(seg)
+        start = self.start_tip[seg].cpu()
+        low, high = p.goal_radius
+        goals = torch.zeros(n, 2)
+        todo = torch.ones(n, dtype=torch.bool)
+        for _ in range(MAX_ROUNDS):
+            rows = todo.nonzero().flatten()
+            if len(generators) == 1:
+                u = torch.rand(len(rows), CANDIDATES, 2, generator=generators[0])
+            else:
+                u = torch.stack([torch.rand(CANDIDATES, 2, generator=generators[int(r)]) for r in rows])
+            radius = torch.sqrt(low**2 + u[..., 0] * (high**2 - low**2))
+            angle = (2 * u[..., 1] - 1) * math.pi
+            points = torch.stack([radius * torch.cos(angle), radius * torch.sin(angle)], dim=-1)
+            ok = torch.linalg.vector_norm(points - start[rows, None], dim=-1) >= p.goal_min_distance
+            found = ok.any(dim=1)
+            first = ok.float().argmax(dim=1)
+            goals[rows[found]] = points[found, first[found]]
+            todo[rows[found]] = False
+            if not todo.any():
+                return goals.to(self.device)
+        raise UsageError(f"reacher_reach found no goal for {int(todo.sum())} envs; widen goal_radius")
+
+    def _evaluation_goal_table(self) -> torch.Tensor:
+        if self._evaluation_goals is None:
+            seg = torch.arange(self.num_envs) % len(self.segments)
+            generators = [
+                torch.Generator().manual_seed(_seed_of(self.params.seed, i)) for i in range(len(seg))
+            ]
+            self._evaluation_goals = self._draw_goals(seg.to(self.device), generators)
+        return self._evaluation_goals
+
+    # ------------------------------------------------------------------------------------ contract
+
+    def reset(self, env_ids: torch.Tensor, provider: Provider) -> WarmStart:
+        """Draw a segment and a goal per env in `env_ids` (shape (n,)).
+
+        Returns:
+            The segment's warm start: its history, the derived outputs at its last sample, its regime,
+            scene seed and (when every segment has them) the commands that replay it.
+        """
+        ids = env_ids.to(self.device, torch.long)
+        if self.params.evaluation:
+            seg = ids % len(self.segments)
+            self.goal[ids] = self._evaluation_goal_table()[ids]
+        else:
+            seg = torch.randint(len(self.segments), (len(ids),), generator=self.generator).to(self.device)
+            self.goal[ids] = self._draw_goals(seg, [self.generator])
+        self.segment[ids] = seg
+        self.step_count[ids] = 0
+        self.action[ids] = 0.0
+        self.previous[ids] = 0.0
+        self.distance[ids] = torch.linalg.vector_norm(self.goal[ids] - self.start_tip[seg], dim=1)
+        self.progress[ids] = 0.0
+        return WarmStart(
+            z=self.ref_z[seg],
+            a=self.ref_a[seg],
+            regime=self.segment_regime[seg],
+            derived={name: values[seg] for name, values in self.ref_derived.items()},
+            seed=self.segment_seed[seg],
+            commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
+        )
+
+    def process_action(self, raw: torch.Tensor) -> torch.Tensor:
+        """u = max_ctrl·tanh(raw), in the layout's action order. (num_envs, joints) → (num_envs, n_action)."""
+        action = torch.tanh(raw.to(self.device, torch.float32))
+        self.previous.copy_(self.action)
+        self.action.copy_(action)
+        out = torch.empty_like(action)
+        out[:, self.ctrl_columns] = self.params.max_ctrl * action
+        return out
+
+    def after_step(self, provider: Provider) -> None:
+        """Count the step; cache the distance to the goal and its decrease."""
+        self.step_count += 1
+        distance = torch.linalg.vector_norm(self.goal - self._tip(provider), dim=1)
+        self.progress.copy_(self.distance - distance)
+        self.distance.copy_(distance)
+
+    def reward(self, provider: Provider) -> torch.Tensor:
+        """Distance exp, progress, control and action-rate penalties. Shape: (num_envs,)."""
+        p = self.params
+        r = torch.exp(-self.distance / p.distance_scale) + p.progress_weight * self.progress
+        r = r - p.ctrl_weight * (self.action**2).sum(dim=1)
+        r = r - p.action_rate_weight * ((self.action - self.previous) ** 2).sum(dim=1)
+        return torch.where(torch.isfinite(r), r, torch.zeros_like(r))
+
+    def terminated(self, provider: Provider) -> torch.Tensor:
+        """A non-finite state or tip, or a joint faster than `max_speed`."""
+        z = provider.z.to(self.device, torch.float32)
+        done = ~torch.isfinite(z).all(dim=1) | ~torch.isfinite(self._tip(provider)).all(dim=1)
+        return done | (z[:, self.qd_columns].abs() > self.params.max_speed).any(dim=1)
+
+    def truncated(self) -> torch.Tensor:
+        """`max_steps` policy steps have passed. Shape: (num_envs,)."""
+        return self.step_count >= self.max_steps
+
+    def metrics(self) -> dict[str, torch.Tensor]:
+        """ "distance" (m) and "success" (0/1, within success_radius). Shapes: (num_envs,)."""
+        return {
+            "distance": self.distance.clone(),
+            "success": (self.distance < self.params.success_radius).float(),
+        }
+
+    def observe(self, provider: Provider) -> torch.Tensor:
+        """The observation (see the module docstring). Shape: (num_envs, 4·joints + 6), float32."""
+        p = self.params
+        z = provider.z.to(self.device, torch.float32)
+        q, qd = z[:, self.q_columns], z[:, self.qd_columns]
+        tip = self._tip(provider)
+        parts = [
+            torch.cos(q),
+            torch.sin(q),
+            qd / p.velocity_scale,
+            self.goal / p.position_scale,
+            tip / p.position_scale,
+            (self.goal - tip) / p.error_scale,
+            self.action,
+        ]
+        obs = torch.cat(parts, dim=1)
+        return torch.where(torch.isfinite(obs), obs, torch.zeros_like(obs))
+
+    # ------------------------------------------------------------------------------------ transfer
+
+    def batteries(self) -> tuple[Battery, ...]:
+        """``goals``, and ``hold``: the same starts and goals for twice `max_steps`."""
+        return (Battery("goals"), Battery("hold", overrides={"max_steps": 2 * self.params.max_steps}))
+
+    def trace(self, provider: Provider) -> dict[str, torch.Tensor]:
+        """Distance, goal and tip (x, y), the joint speed norm and, in the simulator, the limit flag."""
+        tip = self._tip(provider)
+        z = provider.z.to(self.device, torch.float32)
+        out = {
+            "distance": torch.linalg.vector_norm(self.goal - tip, dim=1),
+            **{f"goal_{a}": self.goal[:, k] for k, a in enumerate(OUTPUTS)},
+            **{f"tip_{a}": tip[:, k] for k, a in enumerate(OUTPUTS)},
+            "speed": torch.linalg.vector_norm(z[:, self.qd_columns], dim=1),
+        }
+        if self.params.limit_signal is not None:
+            try:
+                limit = provider.signal(self.params.limit_signal)
+            except UsageError:  # a backend without the signal
+                limit = None
+            if limit is not None:
+                out["limit"] = limit.to(self.device, torch.float32)
+        return out
+
+    def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
+        """Success (ending within `success_radius`), reached, distances, time to reach, final speed,
+        joint-limit steps, the tip path and the goal."""
+        p = self.params
+        distance = trace["distance"]
+        steps = len(distance) - 1
+        within = np.flatnonzero(distance[1:] < p.success_radius)
+        path = np.stack([trace[f"tip_{a}"] for a in OUTPUTS], axis=1)
+        return {
+            "status": status,
+            "steps": steps,
+            "success": bool(status == "completed" and distance[-1] < p.success_radius),
+            "reached": bool(len(within)),
+            "final_distance": float(distance[-1]),
+            "closest_distance": float(distance[1:].min() if steps else distance[0]),
+            "time_to_reach_s": float((within[0] + 1) * self.dt * self.action_repeat) if len(within) else None,
+            "final_speed": float(trace["speed"][-1]),
+            "limit_steps": int((trace["limit"][1:] > 0).sum()) if "limit" in trace else 0,
+            "path": path.tolist(),
+            "goal": [float(trace[f"goal_{a}"][0]) for a in OUTPUTS],
+        }
+
+    def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+        """Per regime: goals, successes and rate, reached, medians of final / closest distance, time to
+        reach and final speed, and the joint-limit steps."""
+        out: dict[str, dict[str, float]] = {}
+        for regime in dict.fromkeys(e["regime"] for e in episodes):
+            rows = [e for e in episodes if e["regime"] == regime]
+            times = [r["time_to_reach_s"] for r in rows if r["time_to_reach_s"] is not None]
+            successes = sum(bool(r["success"]) for r in rows)
+            out[regime] = {
+                "goals": len(rows),
+                "successes": successes,
+                "success_rate": successes / len(rows),
+                "reached": sum(bool(r["reached"]) for r in rows),
+                "median_final_distance": float(np.median([r["final_distance"] for r in rows])),
+                "median_closest_distance": float(np.median([r["closest_distance"] for r in rows])),
+                "median_time_to_reach_s": float(np.median(times)) if times else math.nan,
+                "median_final_speed": float(np.median([r["final_speed"] for r in rows])),
+                "limit_steps": sum(r["limit_steps"] for r in rows),
+            }
+        return out
+
+    @classmethod
+    def figures(
+        cls, battery: str, episodes: list[dict[str, Any]], summary: dict[str, dict[str, float]], out: Path
+    ) -> list[Path]:
+        """Fingertip paths in the plane with their goals (x); success green, failure red; the reach circle."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5.5, 5.5))
+        ax.add_patch(plt.Circle((0, 0), LINK0 + LINK1, fill=False, color="0.6", linestyle="--"))
+        ax.plot(0, 0, "s", color="0.3", markersize=5)
+        for e in episodes:
+            path, goal = np.asarray(e["path"]).reshape(-1, 2), np.asarray(e["goal"])
+            color = "tab:green" if e["success"] else "tab:red"
+            ax.plot(path[:, 0], path[:, 1], color=color, linewidth=0.8, alpha=0.6)
+            ax.plot(path[:1, 0], path[:1, 1], "o", color="0.4", markersize=2.5)
+            ax.plot(goal[0], goal[1], "x", color=color, markersize=6)
+        rate = ", ".join(f"{r}: {int(s['successes'])}/{int(s['goals'])}" for r, s in summary.items())
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_aspect("equal")
+        ax.set_xlim(-0.25, 0.25)
+        ax.set_ylim(-0.25, 0.25)
+        ax.set_title(f"{battery}: fingertip paths to goals (x); {rate}")
+        fig.tight_layout()
+        path_png = Path(out) / f"{battery}_reacher_paths.png"
+        fig.savefig(path_png, dpi=100)
+        plt.close(fig)
+        return [path_png]
+
+    # ------------------------------------------------------------------------------------- helpers
+
+    def _tip(self, provider: Provider) -> torch.Tensor:
+        """The fingertip (m). Shape: (num_envs, 2), float32."""
+        return provider.derived[self.params.fk].to(self.device, torch.float32)[:, self.tip_columns]
