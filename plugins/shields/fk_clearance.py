@@ -24,7 +24,8 @@ All of it is in the arm-base frame; the default vehicle box and ground are the h
 (`plugins.tracked.m113.HULL_MIN`/`HULL_MAX`) and the flat ground at the design ride height, both seen
 from the arm mount (`m113.hull_in_arm_base`, `m113.ground_z_in_arm_base`: about 1.83 m below the arm
 base). `filter` holds the current setpoint when any of `checks` configurations on the straight
-joint-space path to the (clipped) proposal has κ below `margin`.
+joint-space path to the (clipped) proposal has κ below `margin`; with `fallback: slide` it takes instead
+the longest clear partial step that moves all joints but one, or a single joint (still flagged rejected).
 
 Why these choices (checked against MuJoCo's contacts in tests/plugins/test_fk_shield.py):
 
@@ -54,6 +55,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import Literal
 
 import numpy as np
 import torch
@@ -196,6 +198,13 @@ class FkBoxClearanceParams(BaseModel):
         default=0.1,
         gt=0,
         description="Largest distance between neighbouring sample points along any edge of a link's box (m).",
+    )
+    fallback: Literal["hold", "slide"] = Field(
+        default="hold",
+        description="Where the path to a proposal is not clear: `hold` the current setpoint (the paper), or "
+        "`slide`: take the longest clear partial step that moves only some joints (all but one, or one), so an "
+        "arm pressed against an obstacle moves along it instead of stalling. Either way the proposal counts "
+        "as rejected.",
     )
 
     @field_validator("vehicle_box_min", "vehicle_box_max")
@@ -402,7 +411,36 @@ class FkBoxClearance(Shield):
         c = self._constants(current)
         clipped = torch.maximum(torch.minimum(proposed, c["upper"]), c["lower"])
         step = clipped - current
-        rejected = torch.zeros(current.shape[0], dtype=torch.bool, device=current.device)
+        rejected = self._blocked(current, step)
+        out = torch.where(rejected[:, None], current, clipped)
+        if params.fallback == "slide" and bool(rejected.any()):  # one host sync, only in this mode
+            rows = rejected.nonzero()[:, 0]
+            out[rows] = self._slide(current[rows], step[rows])
+        return out, rejected
+
+    def _blocked(self, current: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """Whether any of `checks` configurations on the way from `current` by `step` has κ < margin."""
+        params = self.params
+        assert isinstance(params, FkBoxClearanceParams)
+        blocked = torch.zeros(current.shape[0], dtype=torch.bool, device=current.device)
         for k in range(1, params.checks + 1):  # one batch per fraction: cheaper than one big batch
-            rejected |= self.clearance(current + (k / params.checks) * step) < params.margin
-        return torch.where(rejected[:, None], current, clipped), rejected
+            blocked |= self.clearance(current + (k / params.checks) * step) < params.margin
+        return blocked
+
+    def _slide(self, current: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """The clear partial step with the largest norm among those moving all joints but one, or one joint.
+
+        Shape: (n, 4) → (n, 4); `current` where none is clear.
+        """
+        n, joints = current.shape
+        masks = [[float(j != i) for j in range(joints)] for i in range(joints)]  # all but joint i
+        masks += [[float(j == i) for j in range(joints)] for i in range(joints)]  # joint i alone
+        mask = torch.tensor(masks, dtype=step.dtype, device=step.device)  # (m, 4)
+        partial = mask[:, None, :] * step[None]  # (m, n, 4)
+        start = current[None].expand_as(partial)
+        clear = ~self._blocked(start.reshape(-1, joints), partial.reshape(-1, joints)).reshape(len(mask), n)
+        norm = torch.where(clear, partial.norm(dim=-1), -1.0)  # (m, n)
+        best = norm.argmax(dim=0)
+        moved = norm.gather(0, best[None])[0] > 0
+        chosen = partial[best, torch.arange(n, device=step.device)]
+        return torch.where(moved[:, None], current + chosen, current)

@@ -397,6 +397,39 @@ def test_filter_checks_the_path_and_clips() -> None:
     torch.testing.assert_close(filtered, q64(np.clip(wild, LOWER, UPPER)))
 
 
+def test_slide_takes_the_longest_clear_partial_step_and_still_flags_the_rejection() -> None:
+    cases = [
+        ((-0.3, 0.0, -1.7, 1.1), (-1.8, 0.8, -1.7, 1.1)),
+        (tuple(HOME), REACH_DOWN),
+    ]
+    current = q64(*[c for c, _ in cases])
+    proposed = q64(*[p for _, p in cases])
+    held, rejected = shield().filter(current, proposed)
+    assert rejected.all() and torch.equal(held, current)
+    guard = shield(fallback="slide")
+    slid, flagged = guard.filter(current, proposed)
+    assert flagged.all()  # the task still penalizes leaning on the shield
+    assert not torch.equal(slid, current)
+    for row in range(len(cases)):
+        moved = (slid[row] - current[row]).abs() > 1e-12
+        if not moved.any():
+            continue
+        # Only some joints moved, each by its full step component, and the way there is clear.
+        assert 1 <= int(moved.sum()) < 4
+        torch.testing.assert_close(slid[row][moved], proposed[row][moved])
+        _, blocked = guard.filter(current[row : row + 1], slid[row : row + 1])
+        assert not blocked.any()
+        # It is the longest such step: no clear candidate moving other joints goes farther.
+        step = proposed[row] - current[row]
+        for keep in [*itertools.combinations(range(4), 3), *itertools.combinations(range(4), 1)]:
+            mask = torch.zeros(4, dtype=torch.bool)
+            mask[list(keep)] = True
+            candidate = torch.where(mask, proposed[row], current[row])
+            _, no = guard.filter(current[row : row + 1], candidate[None])
+            if not no.any():
+                assert float(step[mask].norm()) <= float((slid[row] - current[row]).norm()) + 1e-12
+
+
 def test_filter_is_batched_and_row_independent() -> None:
     rng = np.random.default_rng(5)
     current = q64(*random_configurations(64, seed=4))
