@@ -70,6 +70,9 @@ task:
   params: {reference_s: 0.2, history: 1, action_repeat: 1, max_steps: 200, progress_weight: 10.0, bonus_radius: 0.035}
 shield:
   plugin: fk_box_clearance
+  # The paper holds the setpoint on a rejection: an arm pressed against the hull then stalls for good (8
+  # of the 9 misses of a 91/100 policy). Sliding along the obstacle instead, the same policy reached 95/100.
+  params: {fallback: slide}
 learner:
   plugin: rsl_rl.ppo
   # CPU-sized: 256 envs (the paper: 4096, in `paper`); the paper's PPO settings otherwise. 500 iterations
