@@ -7,7 +7,7 @@ strict: true
 theme:
   name: readthedocs
   navigation_depth: 3
-# The reference pages are generated from the code at build time (spec models, CLI, registry, errors).
+# The reference pages are generated from the code at build time (spec models, CLI, registry, errors, API).
 hooks:
   - docs/hooks.py
 exclude_docs: |
@@ -38,3 +38,4 @@ nav:
       - CLI: reference/cli.md
       - Plugins: reference/plugins.md
       - Error classes: reference/errors.md
+      - API: reference/api.md

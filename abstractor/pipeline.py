@@ -93,6 +93,19 @@ def transfer_sections(
     return sections
 
 
+def selection_text(selection: dict[str, Any], checkpoint: str) -> str:
+    """The report's line on checkpoint selection.
+
+    Epochs are numbered from 1, as in the "NRD epoch k/n" progress lines and the `abstractor train`
+    table; `selection.json` and the checkpoint file names (``epoch-NNNN``) count from 0.
+    """
+    return (
+        f"selected epoch {selection['selected_epoch'] + 1} ({checkpoint}, rollout score S "
+        f"{selection['selected_score']:.4f}); best one-step epoch {selection['best_one_step_epoch'] + 1} "
+        f"(val loss {selection['best_one_step_val_loss']:.4f})."
+    )
+
+
 def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy: Path, transfer_json: Path,
                  times: dict[str, float]) -> Path:  # fmt: skip
     out = Path(runs_dir) / spec.name / f"report-{policy.name.removeprefix('policy-')}"
@@ -104,8 +117,7 @@ def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy:
     selection = json.loads((nrd / "selection.json").read_text())
     sections.append((
         "NRD training and selection",
-        f"<p>selected checkpoint: {selected_checkpoint(nrd).name} (rollout score {selection['selected_score']:.4f});"
-        f" best one-step epoch {selection['best_one_step_epoch'] + 1}.</p>",
+        f"<p>{selection_text(selection, selected_checkpoint(nrd).name)}</p>",
         [p for p in (nrd / "training.png", nrd / "rollout.png") if p.is_file()],
     ))  # fmt: skip
     curve = learning_curve(policy / "learner", out)

@@ -1,6 +1,6 @@
 """MkDocs hooks: the reference pages, generated from the code at every build.
 
-`mkdocs.yml` names this file under ``hooks:``. `on_files` adds four pages that exist only in the
+`mkdocs.yml` names this file under ``hooks:``. `on_files` adds five pages that exist only in the
 built site, so they can never drift from the code:
 
 - ``reference/spec.md``: every field of the `AbstractionSpec` pydantic models (path, type, default,
@@ -9,6 +9,9 @@ built site, so they can never drift from the code:
 - ``reference/plugins.md``: every built-in plugin of the registry with its params (and, for
   backends, the regime params and the signal catalog).
 - ``reference/errors.md``: the error classes a user can meet, with their exit codes.
+- ``reference/api.md``: the Python API a plugin author programs against (the contracts, the
+  provider, the segments, the contract suites), walked with `inspect`: every public class with its
+  import path, constructor, class variables, methods and properties, signatures and docstrings.
 
 Field paths use ``a.b`` for a nested field, ``a.*`` for the keys of a mapping that the spec author
 names (regimes, context variables, derived outputs) and ``a[]`` for the items of a list.
@@ -16,9 +19,15 @@ names (regimes, context variables, derived outputs) and ``a[]`` for the items of
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 import html
+import importlib
 import inspect
+import itertools
 import json
+import re
+import textwrap
 import types
 import typing
 from collections.abc import Callable, Iterator
@@ -423,6 +432,291 @@ def errors_page() -> str:
     return "\n".join(out)
 
 
+# ------------------------------------------------------------------------------------------ API page
+
+API_MODULES = (
+    "abstractor.contracts.backend",
+    "abstractor.contracts.excitation",
+    "abstractor.contracts.derived",
+    "abstractor.contracts.model",
+    "abstractor.contracts.task",
+    "abstractor.contracts.shield",
+    "abstractor.contracts.learner",
+    "abstractor.env.provider",
+    "abstractor.env.references",
+    "abstractor.testing",
+)
+"""The modules of the API page, in order."""
+
+_SECTION = re.compile(r"^(Args|Arguments|Attributes|Returns|Raises|Yields|Examples?|Notes?):(:?)$")
+_ENTRY = re.compile(r"^([A-Za-z_][\w.]*(?: \([^)]*\))?):\s*(.*)$")
+
+
+def _prose(lines: list[str]) -> str:
+    """Docstring prose as escaped markdown text (RST double backticks become code spans)."""
+    joined = re.sub(r"``([^`]+)``", r"`\1`", " ".join(line.strip() for line in lines))
+    return text(joined).replace(r"\|", "|")
+
+
+def doc_markdown(doc: str | None) -> str:
+    """A Google-style docstring as markdown: paragraphs, `Args:`-like sections as lists, `::` code."""
+    lines = inspect.cleandoc(doc or "").splitlines()
+    out: list[str] = []
+    para: list[str] = []
+
+    def flush() -> None:
+        if para:
+            out.append(_prose(para) + "\n")
+            para.clear()
+
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        section = _SECTION.match(line)
+        if section or line.rstrip().endswith("::"):
+            flush()
+            body: list[str] = []
+            i += 1
+            while i < len(lines) and (not lines[i].strip() or lines[i].startswith(" ")):
+                body.append(lines[i])
+                i += 1
+            block = textwrap.dedent("\n".join(body)).strip("\n")
+            if not section or section.group(1).startswith("Example"):
+                lead = line.rstrip()[:-1] if not section else ""
+                if lead.strip(":"):
+                    out.append(_prose([lead]) + "\n")
+                out.append(f"```python\n{block}\n```\n")
+                continue
+            name = section.group(1)
+            out.append(f"**{name}**\n")
+            if name in ("Returns", "Yields", "Note", "Notes"):
+                out.append(_prose(block.splitlines()) + "\n")
+                continue
+            items: list[list[str]] = []
+            for row in block.splitlines():
+                entry = _ENTRY.match(row)
+                if entry and not row.startswith(" "):
+                    items.append([f"`{entry.group(1)}`: ", entry.group(2)])
+                elif items:
+                    items[-1].append(row)
+            out.append("\n".join(f"- {head}{_prose(rest)}" for head, *rest in items) + "\n")
+            continue
+        if not line.strip():
+            flush()
+        else:
+            para.append(line)
+        i += 1
+    flush()
+    return "\n".join(out)
+
+
+def _annotation(annotation: Any) -> str:
+    if annotation is inspect.Parameter.empty:
+        return ""
+    if isinstance(annotation, str):
+        return annotation
+    return inspect.formatannotation(annotation).replace("typing.", "")
+
+
+def signature_text(name: str, func: Any, returns: bool = True) -> str:
+    """`name(params) -> returns` with the annotations as written in the source."""
+    try:
+        sig = inspect.signature(func)
+    except (TypeError, ValueError):
+        return f"{name}(...)"
+    params = []
+    for param in sig.parameters.values():
+        piece = param.name
+        if param.kind is param.VAR_POSITIONAL:
+            piece = "*" + piece
+        elif param.kind is param.VAR_KEYWORD:
+            piece = "**" + piece
+        shown = _annotation(param.annotation)
+        if shown:
+            piece += f": {shown}"
+        if param.default is not param.empty:
+            default = param.default
+            factory = repr(default) if not isinstance(default, type) else default.__name__
+            piece += f" = {factory}" if shown else f"={factory}"
+        params.append(piece)
+    shown_returns = _annotation(sig.return_annotation) if returns else ""
+    arrow = f" -> {shown_returns}" if shown_returns else ""
+    one_line = f"{name}({', '.join(params)}){arrow}"
+    if len(one_line) <= 100:
+        return one_line
+    inner = "".join(f"\n    {p}," for p in params)
+    return f"{name}({inner}\n){arrow}"
+
+
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """The docstrings written under class attributes (a string literal after the assignment)."""
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError, SyntaxError):
+        return {}
+    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    docs = {}
+    for node, following in itertools.pairwise(body):
+        target = node.target if isinstance(node, ast.AnnAssign) else None
+        if isinstance(node, ast.Assign) and len(node.targets) == 1:
+            target = node.targets[0]
+        if (
+            isinstance(target, ast.Name)
+            and isinstance(following, ast.Expr)
+            and isinstance(following.value, ast.Constant)
+            and isinstance(following.value.value, str)
+        ):
+            docs[target.id] = inspect.cleandoc(following.value.value)
+    return docs
+
+
+def _own_classes(cls: type) -> list[type]:
+    """`cls` and its bases defined in abstractor, nearest first."""
+    return [c for c in cls.__mro__ if c.__module__.startswith("abstractor")]
+
+
+def _class_variables(cls: type) -> list[list[str]]:
+    """Rows (name, type, value, description) of the public class attributes, bases' included.
+
+    An attribute's type and description come from the nearest class that gives them, so a suite
+    that only sets `kind = "backend"` shows the base's annotation and docstring.
+    """
+    owners = _own_classes(cls)
+    docs = [_attribute_docs(owner) for owner in owners]
+    annotations = [inspect.get_annotations(owner) for owner in owners]
+
+    def nearest(found: list[dict[str, Any]], name: str) -> Any:
+        return next((d[name] for d in found if name in d), None)
+
+    rows, seen = [], set()
+    fields = {f.name for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else set()
+    for owner, own in zip(owners, annotations, strict=True):
+        for name in [*own, *(n for n in owner.__dict__ if n not in own)]:
+            if name.startswith("_") or name in seen or name in fields:
+                continue
+            if name in owner.__dict__:
+                value = owner.__dict__[name]
+                if inspect.isfunction(value) or isinstance(value, (property, classmethod, staticmethod)):
+                    continue
+                shown = value.__name__ if isinstance(value, type) else repr(value)
+                shown = shown if len(shown) <= 60 else ""  # a long default: the description says it
+            elif re.search(rf"^\s*{name}:", inspect.getdoc(cls) or "", re.M):
+                continue  # an instance attribute the docstring already describes
+            else:
+                shown = ""  # annotated only: set on the instance
+            seen.add(name)
+            annotation = nearest(annotations, name)
+            note = " ".join((nearest(docs, name) or "").split())
+            if owner is not cls:
+                note = f"{note} (from `{owner.__name__}`)".strip()
+            if shown:
+                value_cell = code(shown)
+            else:
+                value_cell = "*see description*" if name in owner.__dict__ else "*set per instance*"
+            rows.append([code(name), code(_annotation(annotation)) if annotation is not None else "",
+                         value_cell, text(note)])  # fmt: skip
+    return rows
+
+
+def _members(cls: type) -> Iterator[tuple[str, Any, str]]:
+    """Public methods and properties defined on `cls` itself: (name, function, kind)."""
+    for name, value in cls.__dict__.items():
+        if name.startswith("_"):
+            continue
+        if isinstance(value, property):
+            yield name, value.fget, "property"
+        elif isinstance(value, classmethod):
+            yield name, value.__func__, "classmethod"
+        elif isinstance(value, staticmethod):
+            yield name, value.__func__, "staticmethod"
+        elif inspect.isfunction(value):
+            yield name, value, "method"
+
+
+def _class_section(cls: type, import_from: str) -> str:
+    out = [f"### {cls.__name__}\n"]
+    bases = [b for b in cls.__bases__ if b is not object]
+    kind = "abstract class" if inspect.isabstract(cls) else "class"
+    if dataclasses.is_dataclass(cls):
+        kind = "frozen dataclass" if cls.__dataclass_params__.frozen else "dataclass"  # type: ignore[attr-defined]
+    based = ", ".join(f"`{b.__module__}.{b.__qualname__}`" for b in bases)
+    out.append(
+        f"`from {import_from} import {cls.__name__}`: {kind}" + (f", bases {based}" if based else "") + "\n"
+    )
+    out.append(f"```python\n{signature_text(cls.__name__, cls, returns=False)}\n```\n")
+    out.append(doc_markdown(cls.__doc__))
+    rows = _class_variables(cls)
+    if rows:
+        out.append("**Class variables**\n")
+        out.append(table(["name", "type", "value", "description"], rows))
+    for name, func, member in _members(cls):
+        abstract = getattr(func, "__isabstractmethod__", False) or getattr(
+            cls.__dict__.get(name), "__isabstractmethod__", False
+        )
+        tags = [t for t in (member if member != "method" else "", "abstract" if abstract else "") if t]
+        out.append(f"#### {cls.__name__}.{name}\n")
+        if member == "property":
+            returns = _annotation(inspect.signature(func).return_annotation)
+            sig = f"{name}: {returns}" if returns else name
+        else:
+            sig = "def " + signature_text(name, func)
+        out.append(f"```python\n{sig}\n```\n")
+        if tags:
+            out.append(f"*{', '.join(tags)}*\n")
+        doc = inspect.getdoc(func) if func.__doc__ is None else func.__doc__
+        if doc:
+            out.append(doc_markdown(doc))
+    return "\n".join(out)
+
+
+def _function_section(func: Any, import_from: str) -> str:
+    out = [f"### {func.__name__}()\n", f"`from {import_from} import {func.__name__}`: function\n"]
+    out.append(f"```python\ndef {signature_text(func.__name__, func)}\n```\n")
+    out.append(doc_markdown(func.__doc__))
+    return "\n".join(out)
+
+
+def api_objects(module_name: str) -> list[Any]:
+    """The public classes and functions a module offers: its `__all__`, else those defined in it."""
+    module = importlib.import_module(module_name)
+    names = getattr(module, "__all__", None) or [
+        n for n, v in vars(module).items()
+        if not n.startswith("_") and (inspect.isclass(v) or inspect.isfunction(v))
+        and getattr(v, "__module__", None) == module_name
+    ]  # fmt: skip
+    objects = [getattr(module, n) for n in names]
+
+    def where(obj: Any) -> tuple[str, int]:
+        return inspect.getsourcefile(obj) or "", inspect.getsourcelines(obj)[1]
+
+    return sorted(objects, key=where)  # in the order of the source
+
+
+def api_page() -> str:
+    out = [
+        "# API reference\n",
+        GENERATED_NOTE + "\n",
+        "The Python API a plugin is written against, walked from the code with `inspect`: every "
+        "public class and function of the modules below, with its import path, its constructor, its "
+        "class variables, and its public methods and properties with their signatures and docstrings. "
+        "Shapes are written `(num_envs, n_state)`-style: `num_envs` is the batch of a task or "
+        "provider, `n` the envs being reset, `H` the warm-start history, `n_state` / `n_action` the "
+        "widths of the spec's state and action channels. Values are in the units of the backend's "
+        "signal catalog (SI). How the pieces are used, and in which order the framework calls them, "
+        "is in [Writing plugins](../plugins.md).\n",
+    ]
+    for module_name in API_MODULES:
+        module = importlib.import_module(module_name)
+        out.append(f"## {module_name}\n")
+        out.append(doc_markdown(module.__doc__))
+        for obj in api_objects(module_name):
+            if inspect.isclass(obj):
+                out.append(_class_section(obj, module_name))
+            else:
+                out.append(_function_section(obj, module_name))
+    return "\n".join(out)
+
+
 # ---------------------------------------------------------------------------------------- the hooks
 
 PAGES: dict[str, Callable[[], str]] = {
@@ -430,6 +724,7 @@ PAGES: dict[str, Callable[[], str]] = {
     "reference/cli.md": cli_page,
     "reference/plugins.md": plugins_page,
     "reference/errors.md": errors_page,
+    "reference/api.md": api_page,
 }
 
 

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from typer.testing import CliRunner
+
 from abstractor import registry as reg
+from abstractor.cli.main import app
 from abstractor.testing import contract_for
 from plugins.tracked.backend import COMMANDS as TRACKED_COMMANDS
 from tests.plugins.test_vehicle_maneuvers import DRIVER
@@ -31,3 +34,14 @@ for _info in BUILTINS:
 def test_builtins_are_marked_built_in() -> None:
     for info in BUILTINS:
         assert info.obj.__module__.startswith("plugins"), info
+
+
+def test_plugins_show_prints_a_backends_regime_params() -> None:
+    result = CliRunner().invoke(app, ["plugins", "show", "mujoco.vehicle"])
+    assert result.exit_code == 0, result.output
+    params, regime, catalog = (result.output.index(title) for title in
+                               ("params", "regime params (regimes.*.backend)", "signal catalog"))  # fmt: skip
+    assert params < regime < catalog
+    for name in ("terrain", "bump_amplitude", "soft_soil"):
+        assert name in result.output[regime:catalog], name
+    assert "settle_s" in result.output[params:regime] and "<class" not in result.output

@@ -413,3 +413,42 @@ def test_foreign_or_corrupt_directories_are_refused_untouched(
     assert tree(path) == before
     with pytest.raises(UsageError):
         open_dataset(path, collection_key(spec))
+
+
+# -- `abstractor render`: its errors name their cause -------------------------------------------------
+
+
+def _mujoco_renderer(self: CartSim, width: int, height: int) -> np.ndarray:
+    import mujoco
+
+    # The cart's MJCF keeps MuJoCo's default 640 x 480 offscreen buffer: the Renderer refuses the frame.
+    return np.asarray(mujoco.Renderer(self.model, height, width).render())
+
+
+def _no_gl_context(self: CartSim, width: int, height: int) -> np.ndarray:
+    raise RuntimeError("Cannot create an EGL context.")
+
+
+FRAMEBUFFER_HINT = (
+    'give the model a larger offscreen buffer, <visual><global offwidth="960" offheight="640"/>'
+)
+GL_HINT = "; headless rendering needs MUJOCO_GL=egl or osmesa"
+
+
+@pytest.mark.parametrize(
+    ("render", "cause", "hint"),
+    [
+        (_mujoco_renderer, "Image width 960 > framebuffer width 640", FRAMEBUFFER_HINT),
+        (_no_gl_context, "Cannot create an EGL context.", GL_HINT),
+        (None, "CartSim cannot render", None),
+    ],
+)
+def test_render_errors_hint_only_at_their_cause(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, render: Any, cause: str, hint: str | None
+) -> None:
+    if render is not None:
+        monkeypatch.setattr(CartSim, "render", render)
+    code, output = invoke("render", str(TOY), "-p", "smoke", "--out", str(tmp_path), "--seconds", "0.1")
+    assert code == 2 and output.startswith(f"error: rendering failed ({cause}") and output.count("\n") == 1
+    for known in (FRAMEBUFFER_HINT, GL_HINT):
+        assert (known in output) == (known == hint), output

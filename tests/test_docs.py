@@ -7,6 +7,8 @@ command, an option or a field that the hook missed (or rendered under another pa
 from __future__ import annotations
 
 import html
+import importlib
+import inspect
 import re
 import subprocess
 import sys
@@ -81,7 +83,7 @@ def page(site: Path, name: str) -> str:
 def test_every_page_is_built(site: Path) -> None:
     for name in ("getting-started", "concepts", "plugins", "search", "scaling", "troubleshooting"):
         assert (site / name / "index.html").is_file(), name
-    for name in ("spec", "cli", "plugins", "errors"):
+    for name in ("spec", "cli", "plugins", "errors", "api"):
         assert (site / "reference" / name / "index.html").is_file(), name
 
 
@@ -117,3 +119,36 @@ def test_every_builtin_plugin_is_documented(site: Path) -> None:
         for info in reg.registry(kind):
             if info.origin == "built-in":
                 assert re.search(rf"<h3[^>]*>{re.escape(info.name)}<", text), f"{kind} {info.name}"
+
+
+API_MODULES = [
+    *(f"abstractor.contracts.{kind}" for kind in ("backend", "excitation", "derived", "model", "task", "shield",
+                                                   "learner")),
+    "abstractor.env.provider",
+    "abstractor.env.references",
+]  # fmt: skip
+
+
+def test_the_plugin_api_is_documented(site: Path) -> None:
+    """Every public class (with its public methods and properties) and function of the plugin API."""
+    import abstractor.testing
+
+    text = page(site, "reference/api")
+    found: list[tuple[str, object]] = [(f"{name}", getattr(abstractor.testing, name))
+                                       for name in abstractor.testing.__all__]  # fmt: skip
+    for module_name in API_MODULES:
+        module = importlib.import_module(module_name)
+        found += [(name, obj) for name, obj in vars(module).items()
+                  if not name.startswith("_") and (inspect.isclass(obj) or inspect.isfunction(obj))
+                  and obj.__module__ == module_name]  # fmt: skip
+    names = {name for name, _ in found}
+    assert {"Backend", "Task", "Layout", "WarmStart", "Provider", "Segment", "check_segments"} <= names
+    assert {"BackendContract", "ExcitationContract", "TaskContract", "contract_for"} <= names
+    for name, obj in found:
+        assert re.search(rf"<h3[^>]*>{re.escape(name)}(\(\))?<", text), f"no section for {name}"
+        if inspect.isclass(obj):
+            for member, value in vars(obj).items():
+                if not member.startswith("_") and (inspect.isfunction(value) or isinstance(value, property)):
+                    assert f">{name}.{member}<" in text, f"{name}.{member} is not documented"
+    # The contract suites' class variables, with their types and defaults.
+    assert "<code>ClassVar[SignalCatalog]</code>" in text and "<code>ClassVar[dict[str, Any]]</code>" in text

@@ -454,6 +454,41 @@ def test_selection_is_the_argmin_of_the_rollout_score(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "selection.json").read_text())["selected_epoch"] == 0
 
 
+def test_printed_epochs_count_from_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # selection.json and the checkpoint names count from 0; the report and the figure, like the
+    # "NRD epoch k/n" lines and the `abstractor train` table, count from 1.
+    from abstractor.pipeline import selection_text
+    from abstractor.report import plots
+
+    scores, losses = [0.5, 0.2, 0.3], [0.9, 0.7, 0.6]
+    history = [
+        {
+            "epoch": k,
+            "train_loss": 1.0,
+            "val_loss": loss,
+            "score": score,
+            "err_per_distance": {"flat": {"1.0": score}},
+        }
+        for k, (score, loss) in enumerate(zip(scores, losses, strict=True))
+    ]
+    _select(tmp_path, history)
+    selection = json.loads((tmp_path / "selection.json").read_text())
+    assert (selection["selected_epoch"], selection["best_one_step_epoch"]) == (1, 2)
+    assert selection_text(selection, selected_checkpoint(tmp_path).name) == (
+        "selected epoch 2 (epoch-0001.safetensors, rollout score S 0.2000); "
+        "best one-step epoch 3 (val loss 0.6000)."
+    )
+    figures: list[Any] = []
+    monkeypatch.setattr(plots.plt, "close", figures.append)
+    plots.training_curves(
+        history, selection["selected_epoch"], selection["best_one_step_epoch"], tmp_path / "t.png"
+    )
+    left, right = figures[0].axes
+    assert list(left.lines[0].get_xdata()) == [1, 2, 3]
+    assert "best one-step (epoch 3)" in left.get_legend_handles_labels()[1]
+    assert "selected (epoch 2)" in right.get_legend_handles_labels()[1]
+
+
 def test_checkpoints_are_self_describing(trained: Trained) -> None:
     spec, runs, out = trained
     prep = prepare(spec, runs, out)

@@ -138,8 +138,8 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return target
 
 
-def run(site: Path, *args: str) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "PYTHONPATH": str(site), "COLUMNS": "250"}
+def run(site: Path, *args: str, columns: int = 250) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(site), "COLUMNS": str(columns)}
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env, check=False)
 
 
@@ -150,6 +150,17 @@ def test_listed_with_its_distribution(site: Path) -> None:
     assert "backend" in row and "abstractor-throwaway 0.0.1" in row and "start_angle: float = 0.3" in row
     # The broken entry point of the same distribution is a warning, not a crash.
     assert "entry point 'broken' of abstractor-throwaway 0.0.1 failed to load" in result.stderr
+
+
+def test_listed_readably_in_80_columns(site: Path) -> None:
+    # A long name and origin leave no room for a params column: each plugin gets a block instead.
+    result = run(site, "-m", "abstractor", "plugins", "list", "--kind", "backend", columns=80)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert max(len(line) for line in lines) <= 80
+    head = next(i for i, line in enumerate(lines) if "throwaway.pendulum" in line)
+    assert lines[head].startswith("backend throwaway.pendulum (abstractor-throwaway 0.0.1): A damped")
+    assert "    params: start_angle: float = 0.3" in lines[head + 1 : head + 3]
 
 
 def test_usable_from_a_spec(site: Path) -> None:

@@ -110,13 +110,21 @@ class StepInfo:
 
 
 class Simulation(abc.ABC):
-    """One simulator instance of one regime, advanced by `sample_dt` per step."""
+    """One simulator instance of one regime, advanced by `sample_dt` per step.
+
+    The framework makes one per episode, recording or warm start (`Backend.make`) and resets it once;
+    the state after `make(regime, seed, sample_dt)` and `reset()` must depend on the regime and the
+    seed alone, since warm starts replay recorded commands after a reset to reach a recorded state.
+
+    Attributes:
+        sample_dt: Seconds advanced by one `step` (the `sample_dt` given to `Backend.make`).
+    """
 
     sample_dt: float
 
     @abc.abstractmethod
     def reset(self) -> None:
-        """Put the system in its initial state (seeded by `Backend.make`)."""
+        """Put the system in its initial state: the same every time for `Backend.make`'s seed."""
 
     @abc.abstractmethod
     def step(self, command: np.ndarray) -> StepInfo:
@@ -131,7 +139,11 @@ class Simulation(abc.ABC):
         """Every signal of the catalog, commands included. Shape: (n_signals,), float64."""
 
     def render(self, width: int = 640, height: int = 480) -> np.ndarray:
-        """An RGB frame. Shape: (height, width, 3), uint8."""
+        """An RGB frame. Shape: (height, width, 3), uint8.
+
+        `abstractor render` asks for 960 x 640 frames, the transfer stage for 640 x 400; a MuJoCo
+        model needs an offscreen buffer at least that large (`<visual><global offwidth offheight>`).
+        """
         raise UsageError(f"{type(self).__name__} cannot render")
 
     def close(self) -> None:  # noqa: B027 - optional hook

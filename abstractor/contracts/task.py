@@ -47,13 +47,20 @@ class Battery:
 class Task(abc.ABC):
     """A batched RL task.
 
+    `Task.__init__` stores its arguments as `self.params`, `self.layout`, `self.segments`,
+    `self.num_envs`, `self.dt` and `self.device` (and `self.shield = None`); a subclass calls it
+    first, then sets `n_actions`, `n_obs`, `action_repeat` and `max_steps`. `TaskEnv` counts the
+    policy steps of each episode and truncates it after `max_steps` (read once, when the env is
+    built); `truncated()` can end an episode earlier.
+
     Args:
         params: The validated params of this task plugin.
         layout: Names of the state, action and derived channels.
-        segments: Reference segments / warm-start histories to draw resets from.
+        segments: Reference segments / warm-start histories to draw resets from; all share one
+            `history` (see `check_segments`).
         num_envs: Batch size.
-        dt: Seconds per model step.
-        device: Where the buffers live.
+        dt: Seconds per model step (the spec's `sample_dt`).
+        device: Where the buffers live: the NRD's device in learning, the CPU in transfer.
 
     Attributes:
         n_actions: Width of the policy's action.
@@ -88,7 +95,12 @@ class Task(abc.ABC):
 
     @abc.abstractmethod
     def reset(self, env_ids: torch.Tensor, provider: Provider) -> WarmStart:
-        """Choose how envs `env_ids` (shape (n,)) restart; reset the task's own per-env state."""
+        """Choose how envs `env_ids` (shape (n,)) restart; reset the task's own per-env state.
+
+        With `evaluation: true`, env i must start from segment i mod len(segments): the transfer
+        stage labels episode i with segment i's regime, seed and source. The provider is reset from
+        the returned warm start right after this call.
+        """
 
     @abc.abstractmethod
     def process_action(self, raw: torch.Tensor) -> torch.Tensor:
@@ -141,20 +153,36 @@ class Task(abc.ABC):
     def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
         """What one transfer episode of env `env` shows.
 
+        The transfer stage puts "regime", "seed" and "source" (of the env's segment) before the
+        returned keys, and stores the result as one episode of the battery in `transfer.json`.
+
         Args:
-            env: The env.
-            trace: Each `trace` key over the episode. Shape: (policy steps + 1,), row 0 after the reset.
-            status: "completed" (truncated), "terminated" (by the task), "failed" (the simulator
-                diverged) or "ended: <reason>" (the simulator ended it, e.g. a contact).
+            env: The env, which ran segment `env` of the battery.
+            trace: Each `trace` key over the episode, float64. Shape: (policy steps + 1,), row 0
+                after the reset.
+            status: "completed" (truncated), "terminated" (by the task), "failed" or
+                "failed: <reason>" (the simulator diverged) or "ended: <reason>" (the simulator
+                ended it, e.g. a contact).
 
         Returns:
-            JSON-serializable values; the default: the final value of every trace key.
+            JSON-serializable values; the default: "status", "steps" (policy steps) and the final
+            value of every trace key.
         """
         return {"status": status, "steps": len(next(iter(trace.values()))) - 1,
                 **{k: float(v[-1]) for k, v in trace.items()}}  # fmt: skip
 
     def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-        """Rows of the battery's summary table by group (e.g. regime): name → column → value."""
+        """Rows of the battery's summary table by group (e.g. regime): name → column → value.
+
+        Args:
+            battery: The battery's name.
+            episodes: Every episode's summary (`summarize_episode` with "regime", "seed", "source").
+
+        Returns:
+            The default: one row named after the battery, with "episodes" (their number) and the mean
+            of every key whose value in the first episode is a number or a bool ("seed" and
+            "steps" included).
+        """
         keys = [k for k, v in episodes[0].items() if isinstance(v, int | float)] if episodes else []
         return {
             battery: {

@@ -17,7 +17,15 @@ from abstractor.errors import UsageError
 
 @dataclass(frozen=True)
 class Layout:
-    """Names of the state, action and derived channels, for tasks written on named channels."""
+    """Names of the state, action and derived channels, for tasks written on named channels.
+
+    Attributes:
+        state: The spec's state channel names, in the column order of `Provider.z` and `Segment.z`.
+        action: The spec's action channel names, in the column order of model actions.
+        derived: Output names of each derived entry, in the column order of `Provider.derived[entry]`.
+        regimes: Every regime name of the spec; regime indices (`Provider.regime`, `WarmStart.regime`)
+            index this tuple.
+    """
 
     state: tuple[str, ...]
     action: tuple[str, ...]
@@ -49,14 +57,22 @@ class Layout:
 class WarmStart:
     """How a set of envs restarts: recorded history ending at the current state.
 
+    H is normally the shared history of the task's segments (`Segment.history`: the pipeline's
+    max(model context, task `history` × `action_repeat`) + 1), i.e. `segment.z[:history]`: the NRD
+    is fed the first H − 1 (state, action) pairs as its token history and starts from the last state.
+    Any dtype and device will do; providers convert.
+
     Attributes:
         z: States, the last one current. Shape: (n, H, n_state).
-        a: Actions applied after each state; the last row is replaced by the policy. Shape: (n, H, n_action).
-        regime: Regime index per env. Shape: (n,).
+        a: Actions applied after each state; the last row is replaced by the policy, the one before
+            it is the shield's first "current" setpoint. Shape: (n, H, n_action).
+        regime: Regime index per env (into `Layout.regimes`), long. Shape: (n,).
         derived: Derived outputs at the current state, per derived entry. Shape: (n, n_outputs).
         seed: Scene seed per env (rebuilds the simulator's terrain). Shape: (n,).
-        commands: Backend commands to replay from the simulator's reset to reach the current state, per
-            env (BackendProvider only); shapes (steps, n_commands).
+        commands: Backend commands to replay from the simulator's reset to reach the current state, one
+            per env (`Segment.commands`), each of shape (H − 1, n_commands) in catalog order. The
+            simulator needs them (`BackendProvider` refuses a reset without one per env); the NRD
+            ignores them, so learning passes [] (its dataset segments have none).
     """
 
     z: torch.Tensor
@@ -70,8 +86,16 @@ class WarmStart:
 class Provider(abc.ABC):
     """Reduced state of `num_envs` systems (physical units).
 
+    Tensors live on `device`: float32 on the NRD's device (`NRDProvider`, learning), float64 on the
+    CPU (`BackendProvider`, transfer). A task converts what it reads, e.g.
+    `provider.z.to(self.device, torch.float32)`.
+
     Attributes:
-        z: Current states. Shape: (num_envs, n_state).
+        layout: The channel and regime names.
+        num_envs: Number of envs.
+        dt: Seconds per model step.
+        device: Where its tensors live.
+        z: Current states, in the order of `layout.state`. Shape: (num_envs, n_state).
         derived: Current derived outputs per entry. Shape: (num_envs, n_outputs).
         regime: Regime index per env. Shape: (num_envs,).
         failed: The system of an env diverged or went unstable since its reset. Shape: (num_envs,).

@@ -31,6 +31,8 @@ DerivedPlugins = Mapping[str, tuple[Derived, list[int]]]
 class Segment:
     """One reference.
 
+    The pipeline's segments hold float64 CPU tensors; sample k is k sample periods into the recording.
+
     Attributes:
         regime: Regime name.
         seed: Scene seed (rebuilds the simulator's terrain).
@@ -40,6 +42,8 @@ class Segment:
         derived: Derived outputs per entry, zero at sample 0. Shape: (history + length, n_outputs).
         commands: Backend commands from the simulator's reset to sample `history − 1`, or None when
             the segment cannot be replayed (a mid-episode window). Shape: (history − 1, n_commands).
+            Learning's segments (windows of dataset episodes) have None; transfer's (rest-start
+            recordings) have them, and the simulator needs them to reach the start.
         source: Where it came from, for reports.
     """
 

@@ -16,8 +16,13 @@ import torch
 def training_curves(
     history: Sequence[Mapping[str, Any]], selected: int, best_one_step: int, path: Path
 ) -> Path:
-    """One-step losses and open-loop err/dist per epoch, the selected epochs marked."""
-    epochs = [h["epoch"] for h in history]
+    """One-step losses and open-loop err/dist per epoch, the selected epochs marked.
+
+    `selected`, `best_one_step` and the history's "epoch" count from 0 (`selection.json`); the figure
+    numbers epochs from 1, like the progress lines and the tables.
+    """
+    epochs = [h["epoch"] + 1 for h in history]
+    selected, best_one_step = selected + 1, best_one_step + 1
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
     left.plot(epochs, [h["train_loss"] for h in history], label="train (one-step)")
     left.plot(epochs, [h["val_loss"] for h in history], label="validation (one-step)")
