@@ -57,7 +57,10 @@ selection:
   episodes_per_regime: 12
 task:
   plugin: planar_goal_reach
-  params: {action_repeat: 5, max_steps: 300}
+  # 60 s per goal: in MuJoCo a standstill pivot under the 0.6 throttle cap turns 180 deg in about 25 s
+  # (a 20 s U-turn at steering 0.7 sweeps a 15 m radius), so a goal 20-40 m behind needs more than the
+  # 30 s that every failure of a 300-step run (70/100) ran out of.
+  params: {action_repeat: 5, max_steps: 600}
 learner:
   plugin: rsl_rl.ppo
   # CPU-sized: 512 envs (the paper: 2,048 envs, 1,500 iterations, in `paper`).
