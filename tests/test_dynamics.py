@@ -43,7 +43,7 @@ from abstractor.dynamics.projection import (
     compute_normalization,
 )
 from abstractor.dynamics.sampler import EpisodeCache, WindowSampler, make_tokens, split_batch
-from abstractor.dynamics.train import _select, prepare, selected_checkpoint, train, train_dir
+from abstractor.dynamics.train import _select, perturb_states, prepare, selected_checkpoint, train, train_dir
 from abstractor.errors import UsageError
 from abstractor.spec import AbstractionSpec, load_spec
 from tests.conftest import ROOT, SPECS
@@ -319,6 +319,23 @@ def test_split_batch_fixed_ratios() -> None:
     assert sum(thirds.values()) == 10 and sorted(thirds.values()) == [3, 3, 4]
     assert split_batch(8, {"a": 0.99, "b": 0.01}) == {"a": 7, "b": 1}  # every regime at least one row
     assert split_batch(5, {"a": 1.0}) == {"a": 5}
+
+
+def test_state_noise_targets_lead_from_the_noisy_states_back_to_the_recorded_next_states() -> None:
+    data, cache, norm = fake()
+    sampler = WindowSampler(cache, norm, {"a": data.ids("a")}, {"a": 1.0}, batch_size=16, window=8, seed=2)
+    batch = sampler.sample()
+    gain = torch.from_numpy((np.asarray(norm.state_std) / np.asarray(norm.delta_std)).astype(np.float32))
+    torch.manual_seed(0)
+    tokens, targets = perturb_states(batch.tokens, batch.targets, 3, 0.05, gain)
+    assert not torch.equal(tokens[..., :3], batch.tokens[..., :3])
+    assert torch.equal(tokens[..., 3:], batch.tokens[..., 3:])  # actions and context untouched
+    clean_next = state_of(batch.tokens, norm) + delta_of(batch.targets, norm)
+    noisy_next = state_of(tokens, norm) + delta_of(targets, norm)
+    np.testing.assert_allclose(noisy_next, clean_next, atol=2e-3, rtol=1e-5)  # the same next state
+    torch.manual_seed(0)
+    again, _ = perturb_states(batch.tokens, batch.targets, 3, 0.05, gain)
+    assert torch.equal(again, tokens)  # seeded by torch's generator
 
 
 def test_sampler_batches_regimes_and_training_windows_only() -> None:

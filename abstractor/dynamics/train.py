@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from abstractor.contracts.model import DynamicsModel
@@ -46,6 +47,25 @@ from abstractor.spec import AbstractionSpec
 
 TRAIN_SECTIONS = (*COLLECTION_SECTIONS, "state", "action", "context", "regimes.*.context", "derived",
                   "model", "training", "selection")  # fmt: skip
+
+
+def perturb_states(
+    tokens: torch.Tensor, targets: torch.Tensor, n_state: int, std: float, gain: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Noisy input states and the targets that lead from them back to the recorded next states.
+
+    Noise ε ~ N(0, std²) on a normalized input state moves the physical state by ε·state_std, which the
+    target delta undoes: its normalized value moves by −ε·state_std/delta_std (`gain`). Uses torch's
+    global generator (seeded and checkpointed with the training run).
+
+    Args:
+        tokens: [z, a, c] per position, normalized. Shape: (batch, window, token_dim).
+        targets: Normalized residuals. Shape: (batch, window, n_state).
+        gain: state_std / delta_std per channel. Shape: (n_state,).
+    """
+    noise = torch.randn(*tokens.shape[:-1], n_state) * std
+    noisy = torch.cat([tokens[..., :n_state] + noise, tokens[..., n_state:]], dim=-1)
+    return noisy, targets - noise * gain
 
 
 def train_key(spec: AbstractionSpec) -> str:
@@ -184,6 +204,9 @@ def train(
         ]
     (out / "metrics.jsonl").write_text("".join(json.dumps(h) + "\n" for h in history))
     forward: Callable[[torch.Tensor], torch.Tensor] = torch.compile(model) if t.compile else model
+    n_state = prep.projection.n_state
+    stats = prep.normalization.arrays()
+    noise_gain = torch.from_numpy((stats["state_std"] / stats["delta_std"]).astype(np.float32))
     writer = _tensorboard(out)
     step = start_epoch * t.batches_per_epoch
     for epoch in range(start_epoch, t.epochs):
@@ -193,9 +216,12 @@ def train(
             for group in optimizer.param_groups:
                 group["lr"] = lr_at(step, spec)
             batch = sampler.sample()
+            tokens, targets = batch.tokens, batch.targets
+            if t.state_noise > 0:
+                tokens, targets = perturb_states(tokens, targets, n_state, t.state_noise, noise_gain)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=t.precision == "bf16"):
-                pred = forward(batch.tokens)
-            loss = residual_loss(pred.float(), batch.targets, prep.weights, t.loss, t.huber_delta)
+                pred = forward(tokens)
+            loss = residual_loss(pred.float(), targets, prep.weights, t.loss, t.huber_delta)
             if not torch.isfinite(loss):
                 raise UsageError(
                     f"training diverged at epoch {epoch}, step {k} (loss {loss.item()}); lower training.lr"

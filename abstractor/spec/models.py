@@ -204,6 +204,12 @@ class Training(StrictModel):
     )
     betas: tuple[Fraction, Fraction] = Field(default=(0.9, 0.95), description="AdamW betas.")
     grad_clip: PositiveFloat = Field(default=1.0, description="Gradient-norm clip.")
+    state_noise: Annotated[float, Field(ge=0)] = Field(
+        default=0.0,
+        description="Std of Gaussian noise added to every input state (normalized units) during training, "
+        "with each target delta corrected by the noise, so the model learns to steer a perturbed state back "
+        "to the data instead of drifting (autoregressive stability, e.g. at rest); 0: off.",
+    )
     precision: Literal["fp32", "bf16"] = Field(default="fp32", description="Autocast precision.")
     compile: bool = Field(default=False, description="Wrap the model in torch.compile.")
     seed: int = Field(default=0, description="Seed of initialisation and window sampling.")
