@@ -47,9 +47,6 @@ model:
   params: {n_layer: 3, n_head: 4, n_embd: 96, context: 32, position: rope, window: 8}
 training:
   loss: mse
-  # Input-state noise with corrected targets: a policy in a noiseless NRD (83/100) braked at a standstill
-  # and let the model's drift (0.06 rad/s, 0.06 m/s sideways; MuJoCo: none) turn it towards goals behind.
-  state_noise: 0.01
   batch_size: 128
   epochs: 10
   batches_per_epoch: 300

@@ -209,6 +209,7 @@ class Training(StrictModel):
         description="Std of Gaussian noise added to every input state (normalized units) during training, "
         "with each target delta corrected by the noise, so the model learns to steer a perturbed state back "
         "to the data instead of drifting (autoregressive stability, e.g. at rest); 0: off.",
+        exclude_if=lambda std: std == 0,  # off: not dumped, so older stage keys still hold
     )
     precision: Literal["fp32", "bf16"] = Field(default="fp32", description="Autocast precision.")
     compile: bool = Field(default=False, description="Wrap the model in torch.compile.")
