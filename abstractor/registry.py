@@ -33,7 +33,7 @@ def validate_params(model: type[ParamsT], params: Mapping[str, Any]) -> ParamsT:
     Resolved specs hold params in JSON form (lists, not tuples); strict models accept those only in
     JSON mode, so every stage must validate the same way the checker did.
     """
-    return model.model_validate_json(json.dumps(dict(params)))
+    return model.model_validate_json(json.dumps(dict(params), default=str, allow_nan=True))
 
 
 BUILTIN_DISTRIBUTION = "abstractor"

@@ -112,7 +112,7 @@ def open_loop(
         delta = streamer.step(tokens(t, t + 1)[:, 0]) * stats["delta_std"] + stats["delta_mean"]
         pred[:, t + 1] = pred[:, t] + delta
         if bounds is not None:
-            pred[:, t + 1] = torch.minimum(torch.maximum(pred[:, t + 1], bounds[0]), bounds[1])
+            pred[:, t + 1] = torch.clamp(pred[:, t + 1], *bounds)
     return pred
 
 

@@ -100,7 +100,7 @@ class NRDProvider(Provider):
         out = self.streamer.step(self.tokens(self.z, action, self.regime)).to(self.z.dtype)
         z_next = self.z + out * s["delta_std"] + s["delta_mean"]
         if self.bounds is not None:  # the spec's physical state bounds
-            z_next = torch.minimum(torch.maximum(z_next, self.bounds[0]), self.bounds[1])
+            z_next = torch.clamp(z_next, *self.bounds)
         bad = ~torch.isfinite(z_next).all(dim=1)
         self.failed |= bad
         # In place: rsl-rl steps under inference mode, so buffers must not be replaced.

@@ -173,7 +173,7 @@ class _CrossChecker:
     ) -> BaseModel | None:
         unknown = list(unknown_keys(self.tree, params, model, path))
         try:
-            validated = model.model_validate_json(_to_json(params))
+            validated = reg.validate_params(model, params)
         except ValidationError as exc:
             known = [
                 i for i in pydantic_issues(self.tree, exc, path) if not i.message.startswith("unknown key")
