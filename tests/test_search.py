@@ -357,10 +357,9 @@ def test_a_killed_worker_loses_nothing_and_its_trial_is_retried(dataset: Path, t
     time.sleep(1.0)
     victim.send_signal(signal.SIGKILL)
     victim.wait()
-    killed = running[0]
-    assert (
-        optuna.load_study(study_name="killed", storage=url).trials[killed.number].state == TrialState.RUNNING
-    )
+    # Read back after the kill: first seen RUNNING, the trial may not have had its params suggested yet.
+    killed = optuna.load_study(study_name="killed", storage=url).trials[running[0].number]
+    assert killed.state == TrialState.RUNNING
     rescuer = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
     assert rescuer.returncode == 0, rescuer.stdout + rescuer.stderr
     trials = optuna.load_study(study_name="killed", storage=url).get_trials()
