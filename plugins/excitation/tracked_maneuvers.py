@@ -1,11 +1,13 @@
 """Seeded open-loop driver maneuvers for a skid-steered tracked vehicle (steering, throttle, braking).
 
-An episode is one of ten maneuver families, with its amplitudes, frequencies and durations drawn per
+An episode is one of eleven maneuver families, with its amplitudes, frequencies and durations drawn per
 episode. Most families start from rest with a straight launch (throttle ramped up) and then run their
 steering pattern; the low-speed families (pivot turns, launch-brake, stop-and-go, coast-down) shape
 the pedal themselves. Throttle and braking share one signed pedal value (positive throttle, negative
-braking), so they are never pressed together. The steering and the pedal are rate limited from 0, then
-clipped to the signal bounds. Arm joint targets (`arm.q_cmd.<joint>`), when the catalog has them, are
+braking), so they are pressed together only in `pedal_mix`, which adds a braking level on top: a policy
+commands both independently, and an NRD that never saw both pressed let a braked, throttled, steered
+vehicle creep and turn (0.1 rad/s) where MuJoCo's stands still. The steering and the pedals are rate
+limited from 0, then clipped to the signal bounds. Arm joint targets (`arm.q_cmd.<joint>`), when the catalog has them, are
 held at the arm's HOME pose; any other command signal is held at 0 (clipped to its bounds).
 """
 
@@ -34,6 +36,7 @@ FAMILY_NAMES = (
     "multi_steer",
     "coast_down",
     "stop_and_go",
+    "pedal_mix",
 )
 ARM_HOLD = {f"arm.q_cmd.{joint}": float(q) for joint, q in zip(arm.JOINTS, arm.HOME, strict=True)}
 """Arm targets held during driving maneuvers, by command-signal name."""
@@ -107,8 +110,9 @@ class Draw:
         return self.t - self.launch_s
 
 
-# A family returns the steering and the pedal targets (pedal > 0 throttle, < 0 braking), each (n_steps,).
-Family = Callable[[np.random.Generator, Draw], tuple[np.ndarray, np.ndarray]]
+# A family returns the steering and the pedal targets (pedal > 0 throttle, < 0 braking), each (n_steps,),
+# and optionally a braking level (n_steps,) pressed on top of the pedal.
+Family = Callable[[np.random.Generator, Draw], tuple[np.ndarray, ...]]
 
 
 def _segments(d: Draw) -> np.ndarray:
@@ -249,6 +253,18 @@ def stop_and_go(rng: np.random.Generator, d: Draw) -> tuple[np.ndarray, np.ndarr
     return np.where(on, steer[cycle], wait_steer[cycle]), np.where(on, throttle[cycle], -brake[cycle])
 
 
+def pedal_mix(rng: np.random.Generator, d: Draw) -> tuple[np.ndarray, ...]:
+    """Both pedals at once, from rest: per 1-3 s segment a steering level in [-1, 1]·scale, a throttle in
+    [0, 1]·scale and, two segments in three, a braking level in [0, 1] pressed with it (the vehicle then
+    stands, creeps or turns slowly, depending on which wins)."""
+    cycle, _ = _cycles(rng, d.t, (1.0, 3.0), (0.0, 0.0))
+    n = int(cycle.max()) + 1
+    steer = d.steering_scale * rng.uniform(-1.0, 1.0, n)
+    throttle = d.throttle_scale * rng.uniform(0.0, 1.0, n)
+    brake = np.where(rng.random(n) < 2 / 3, rng.uniform(0.0, 1.0, n), 0.0)
+    return steer[cycle], throttle[cycle], brake[cycle]
+
+
 FAMILIES: dict[str, Family] = {
     "step_steer": step_steer,
     "doublet": doublet,
@@ -260,6 +276,7 @@ FAMILIES: dict[str, Family] = {
     "multi_steer": multi_steer,
     "coast_down": coast_down,
     "stop_and_go": stop_and_go,
+    "pedal_mix": pedal_mix,
 }
 
 
@@ -301,8 +318,11 @@ class TrackedManeuvers(Excitation):
             throttle_scale=p.throttle_scale,
             steering_scale=p.steering_scale,
         )
-        steer, pedal = FAMILIES[family](rng, d)
+        steer, pedal, *extra = FAMILIES[family](rng, d)
         steer = rate_limit(steer, p.steering_rate * sample_dt)
         pedal = rate_limit(pedal, p.pedal_rate * sample_dt)
-        columns = {p.steering: steer, p.throttle: np.maximum(pedal, 0.0), p.braking: np.maximum(-pedal, 0.0)}
+        braking = np.maximum(-pedal, 0.0)
+        if extra:  # a braking level on top of the pedal
+            braking = np.minimum(braking + rate_limit(extra[0], p.pedal_rate * sample_dt), 1.0)
+        columns = {p.steering: steer, p.throttle: np.maximum(pedal, 0.0), p.braking: braking}
         return Maneuver(command_matrix(commands, columns, n_steps, ARM_HOLD), family)

@@ -25,7 +25,9 @@ All of it is in the arm-base frame; the default vehicle box and ground are the h
 from the arm mount (`m113.hull_in_arm_base`, `m113.ground_z_in_arm_base`: about 1.83 m below the arm
 base). `filter` holds the current setpoint when any of `checks` configurations on the straight
 joint-space path to the (clipped) proposal has κ below `margin`; with `fallback: slide` it takes instead
-the longest clear partial step that moves all joints but one, or a single joint (still flagged rejected).
+the longest clear partial step that moves all joints but one, or a single joint, and with `fallback:
+project` the clear candidate that goes farthest along the proposal among those, shortened steps and the
+step projected onto the obstacle's tangent (still flagged rejected).
 
 Why these choices (checked against MuJoCo's contacts in tests/plugins/test_fk_shield.py):
 
@@ -199,12 +201,15 @@ class FkBoxClearanceParams(BaseModel):
         gt=0,
         description="Largest distance between neighbouring sample points along any edge of a link's box (m).",
     )
-    fallback: Literal["hold", "slide"] = Field(
+    fallback: Literal["hold", "slide", "project"] = Field(
         default="hold",
-        description="Where the path to a proposal is not clear: `hold` the current setpoint (the paper), or "
+        description="Where the path to a proposal is not clear: `hold` the current setpoint (the paper); "
         "`slide`: take the longest clear partial step that moves only some joints (all but one, or one), so an "
-        "arm pressed against an obstacle moves along it instead of stalling. Either way the proposal counts "
-        "as rejected.",
+        "arm pressed against an obstacle moves along it instead of stalling; `project`: the clear candidate "
+        "that goes farthest along the proposal among those partial steps, the step shortened to 1/2 and 1/4, "
+        "and the step with its component into the obstacle removed (the clearance gradient at the current "
+        "setpoint, by central differences), with and without a small push away from it, at full and half "
+        "length. Either way the proposal counts as rejected.",
     )
 
     @field_validator("vehicle_box_min", "vehicle_box_max")
@@ -413,9 +418,9 @@ class FkBoxClearance(Shield):
         step = clipped - current
         rejected = self._blocked(current, step)
         out = torch.where(rejected[:, None], current, clipped)
-        if params.fallback == "slide" and bool(rejected.any()):  # one host sync, only in this mode
+        if params.fallback != "hold" and bool(rejected.any()):  # one host sync, only in these modes
             rows = rejected.nonzero()[:, 0]
-            out[rows] = self._slide(current[rows], step[rows])
+            out[rows] = self._slide(current[rows], step[rows], project=params.fallback == "project")
         return out, rejected
 
     def _blocked(self, current: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
@@ -427,20 +432,55 @@ class FkBoxClearance(Shield):
             blocked |= self.clearance(current + (k / params.checks) * step) < params.margin
         return blocked
 
-    def _slide(self, current: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-        """The clear partial step with the largest norm among those moving all joints but one, or one joint.
+    def clearance_gradient(self, q: torch.Tensor, h: float = 1e-3) -> torch.Tensor:
+        """∇κ with respect to the joint angles by central differences of step `h` (rad). (n, 4) → (n, 4).
 
-        Shape: (n, 4) → (n, 4); `current` where none is clear.
+        κ is a minimum over point-box distances, so this is the gradient of the term active at `q`
+        (a one-sided mix where two terms tie within `h`). No autograd: it runs under inference mode.
+        """
+        n, joints = q.shape
+        offsets = h * torch.eye(joints, dtype=q.dtype, device=q.device)  # (4, 4)
+        probes = torch.cat([q[None] + offsets[:, None], q[None] - offsets[:, None]])  # (8, n, 4)
+        kappa = self.clearance(probes.reshape(-1, joints)).reshape(2, joints, n)
+        return ((kappa[0] - kappa[1]) / (2 * h)).T
+
+    def _slide(self, current: torch.Tensor, step: torch.Tensor, project: bool = False) -> torch.Tensor:
+        """The clear candidate step that goes farthest along `step` (the largest step·candidate / |step|).
+
+        Candidates: the partial steps moving all joints but one, or one joint (for these the farthest is
+        the longest); with `project` also step/2 and step/4, and the step less its component along the
+        clearance gradient ĝ where it points into the obstacle (t = step − min(step·ĝ, 0)·ĝ), and
+        t + 0.2·|step|·ĝ, each at full and half length. Shape: (n, 4) → (n, 4); `current` where no
+        candidate is clear or none goes forward.
         """
         n, joints = current.shape
         masks = [[float(j != i) for j in range(joints)] for i in range(joints)]  # all but joint i
         masks += [[float(j == i) for j in range(joints)] for i in range(joints)]  # joint i alone
         mask = torch.tensor(masks, dtype=step.dtype, device=step.device)  # (m, 4)
-        partial = mask[:, None, :] * step[None]  # (m, n, 4)
+        candidates = [mask[:, None, :] * step[None]]  # (m, n, 4)
+        if project:
+            length = step.norm(dim=-1, keepdim=True)
+            gradient = self.clearance_gradient(current)
+            unit = gradient / gradient.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+            into = (step * unit).sum(dim=-1, keepdim=True).clamp_max(0.0)
+            tangent = step - into * unit
+            pushed = tangent + 0.2 * length * unit
+            candidates.append(
+                torch.stack([0.5 * step, 0.25 * step, tangent, 0.5 * tangent, pushed, 0.5 * pushed])
+            )
+        c = self._constants(current)
+        partial = torch.cat(candidates)  # (m, n, 4)
+        # Stay inside the joint limits (the masks and the shortened steps already do).
+        partial = (
+            torch.maximum(torch.minimum(current[None] + partial, c["upper"]), c["lower"]) - current[None]
+        )
         start = current[None].expand_as(partial)
-        clear = ~self._blocked(start.reshape(-1, joints), partial.reshape(-1, joints)).reshape(len(mask), n)
-        norm = torch.where(clear, partial.norm(dim=-1), -1.0)  # (m, n)
-        best = norm.argmax(dim=0)
-        moved = norm.gather(0, best[None])[0] > 0
+        clear = ~self._blocked(start.reshape(-1, joints), partial.reshape(-1, joints)).reshape(
+            len(partial), n
+        )
+        forward = (partial * step[None]).sum(dim=-1)  # (m, n): |step| times the progress along it
+        score = torch.where(clear, forward, -1.0)
+        best = score.argmax(dim=0)
+        moved = score.gather(0, best[None])[0] > 0
         chosen = partial[best, torch.arange(n, device=step.device)]
         return torch.where(moved[:, None], current + chosen, current)

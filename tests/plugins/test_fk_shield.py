@@ -430,6 +430,52 @@ def test_slide_takes_the_longest_clear_partial_step_and_still_flags_the_rejectio
                 assert float(step[mask].norm()) <= float((slid[row] - current[row]).norm()) + 1e-12
 
 
+def test_clearance_gradient_matches_the_change_of_clearance_along_a_small_step() -> None:
+    guard = shield()
+    q = q64(*random_configurations(32, seed=11))
+    gradient = guard.clearance_gradient(q, h=1e-5)
+    direction = torch.tensor(np.random.default_rng(12).normal(size=(32, 4)))
+    direction /= direction.norm(dim=-1, keepdim=True)
+    eps = 1e-6
+    change = (guard.clearance(q + eps * direction) - guard.clearance(q - eps * direction)) / (2 * eps)
+    predicted = (gradient * direction).sum(dim=-1)
+    # κ is a minimum of smooth terms: away from ties the directional derivative is gradient · direction.
+    close = (change - predicted).abs() < 1e-3
+    assert int(close.sum()) >= 28, (change - predicted).abs()
+
+
+def test_project_goes_at_least_as_far_as_slide_and_unsticks_a_stalled_arm() -> None:
+    rng = np.random.default_rng(21)
+    current = q64(*random_configurations(400, seed=20))
+    proposed = current + torch.tensor(rng.normal(scale=0.5, size=(400, 4)))
+    slide, project = shield(fallback="slide"), shield(fallback="project")
+    start_clear = project.clearance(current) >= MARGIN
+    current, proposed = current[start_clear], proposed[start_clear]
+    slid, rejected = slide.filter(current, proposed)
+    projected, flagged = project.filter(current, proposed)
+    assert torch.equal(rejected, flagged) and int(rejected.sum()) >= 30
+    clipped = torch.maximum(torch.minimum(proposed, torch.tensor(UPPER)), torch.tensor(LOWER))
+    step = clipped - current
+
+    def forward(out: torch.Tensor) -> torch.Tensor:
+        return ((out - current) * step).sum(dim=-1)
+
+    # slide's candidates are among project's, so project never goes less far along the proposal.
+    assert (forward(projected) >= forward(slid) - 1e-12)[rejected].all()
+    # Every move it makes is clear all the way, and inside the joint limits.
+    moved = rejected & ((projected - current).abs() > 1e-12).any(dim=-1)
+    _, blocked = project.filter(current[moved], projected[moved])
+    assert not blocked.any()
+    assert (projected >= torch.tensor(LOWER) - 1e-12).all() and (
+        projected <= torch.tensor(UPPER) + 1e-12
+    ).all()
+    # Where slide stalls (every partial step blocked), project finds a way on for some arms.
+    stalled = rejected & ~((slid - current).abs() > 1e-12).any(dim=-1)
+    assert int(stalled.sum()) > 0 and int((stalled & moved).sum()) > 0
+    # Accepted proposals are untouched.
+    torch.testing.assert_close(projected[~rejected], clipped[~rejected], rtol=0, atol=0)
+
+
 def test_filter_is_batched_and_row_independent() -> None:
     rng = np.random.default_rng(5)
     current = q64(*random_configurations(64, seed=4))

@@ -75,10 +75,10 @@ def test_maneuvers_are_seeded_and_differ_between_seeds() -> None:
     assert a.commands.shape != c.commands.shape or not np.array_equal(a.commands, c.commands)
 
 
-def test_all_ten_families_are_drawn_about_equally(maneuvers: list[Maneuver]) -> None:
-    assert len(FAMILY_NAMES) == 10
+def test_all_eleven_families_are_drawn_about_equally(maneuvers: list[Maneuver]) -> None:
+    assert len(FAMILY_NAMES) == 11
     counts = {name: sum(m.family == name for m in maneuvers) for name in FAMILY_NAMES}
-    assert min(counts.values()) >= 8, counts  # 20 expected each
+    assert min(counts.values()) >= 8, counts  # 18 expected each
 
 
 def test_maneuvers_are_in_bounds_with_home_arm_targets_and_drawn_durations(maneuvers: list[Maneuver]) -> None:
@@ -91,14 +91,27 @@ def test_maneuvers_are_in_bounds_with_home_arm_targets_and_drawn_durations(maneu
     assert max(durations) - min(durations) > 3.0
 
 
-def test_maneuvers_are_rate_limited_and_never_press_both_pedals(maneuvers: list[Maneuver]) -> None:
+def test_maneuvers_are_rate_limited_and_press_both_pedals_only_in_pedal_mix(
+    maneuvers: list[Maneuver],
+) -> None:
+    both = []
     for m in maneuvers:
         steering, throttle, braking = cols(m, DRIVER).T
         steps = np.abs(np.diff(np.concatenate([[0.0], steering])))
         assert steps.max() <= 2.0 * DT + 1e-12, m.family
-        pedal = throttle - braking
-        assert np.abs(np.diff(np.concatenate([[0.0], pedal]))).max() <= 2.0 * DT + 1e-12, m.family
-        assert not ((throttle > 0) & (braking > 0)).any(), m.family
+        for pedal in (throttle, braking):
+            assert np.abs(np.diff(np.concatenate([[0.0], pedal]))).max() <= 2.0 * DT + 1e-12, m.family
+        pressed = (throttle > 0.05) & (braking > 0.05)
+        if m.family == "pedal_mix":
+            both.append(pressed.mean())
+        else:
+            assert not ((throttle > 0) & (braking > 0)).any(), m.family
+            pedal = throttle - braking
+            assert np.abs(np.diff(np.concatenate([[0.0], pedal]))).max() <= 2.0 * DT + 1e-12, m.family
+    # pedal_mix presses both most of the time, over the whole range of each.
+    assert len(both) >= 8 and float(np.mean(both)) > 0.4, both
+    mixed = np.concatenate([cols(m, DRIVER) for m in maneuvers if m.family == "pedal_mix"])
+    assert mixed[:, 1].max() > 0.9 and mixed[:, 2].max() > 0.9 and np.abs(mixed[:, 0]).max() > 0.9
 
 
 def test_maneuvers_excite_the_whole_command_range(maneuvers: list[Maneuver]) -> None:
@@ -106,8 +119,9 @@ def test_maneuvers_excite_the_whole_command_range(maneuvers: list[Maneuver]) -> 
     assert everything[:, 0].min() < -0.9 and everything[:, 0].max() > 0.9
     assert everything[:, 1].max() > 0.9 and everything[:, 2].max() > 0.9
     for family in ("pivot", "steer_while_braking", "launch_brake", "stop_and_go"):
-        braked = [cols(m, DRIVER)[:, 2].max() for m in maneuvers if m.family == family]
-        assert min(braked) > 0.1, family
+        braked = np.array([cols(m, DRIVER)[:, 2].max() for m in maneuvers if m.family == family])
+        # stop_and_go releases the pedal instead of braking one stop in three, so some episodes never brake.
+        assert (braked > 0.1).mean() >= (0.7 if family == "stop_and_go" else 1.0), family
     coasting = [m for m in maneuvers if m.family == "coast_down"]
     assert all((cols(m, DRIVER)[-50:, 1:] == 0).all() for m in coasting)  # ends coasting, no pedal
     pivots = [np.abs(cols(m, DRIVER)[:, 0]).max() for m in maneuvers if m.family == "pivot"]
