@@ -61,8 +61,10 @@ collection:
   workers: 2
 model:
   # CPU-sized: 4 layers / 4 heads / 128 wide, 32-step context (the paper's 8/8/256/128 is the `paper` profile).
+  # Rotary positions and a 3-step attention window: PPO streams (one token per step from a KV cache), and
+  # the receptive field, 4 x (3 - 1) + 1 = 9 tokens, matches the paper's re-run of the last k tokens at k = 8.
   plugin: causal_transformer
-  params: {n_layer: 4, n_head: 4, n_embd: 128, context: 32, position: rope}
+  params: {n_layer: 4, n_head: 4, n_embd: 128, context: 32, position: rope, window: 3}
 training:
   loss: huber
   channel_weights: equal_domain_combined_std
@@ -80,13 +82,11 @@ task:
   params: {reference_s: 11.0, action_repeat: 5, max_steps: 180, history: 10, preview: 10}
 learner:
   plugin: rsl_rl.ppo
-  # CPU-sized: 128 envs, the last 8 tokens re-run every step (the paper: 2048 envs, k = 16, in `paper`).
-  # The streaming variant (-o model.params.window=8 -o learner.nrd_context=null) learns 2.4x faster,
-  # but its policies transferred worse so far (README, "Streaming NRD rollouts").
+  # CPU-sized: 128 envs x 300 iterations, streaming (the paper: 2048 envs re-running the last k = 16 tokens
+  # of a full-attention model, in `paper`).
   num_envs: 128
-  nrd_context: 8
   references_per_regime: 20
-  params: {iterations: 150, num_steps_per_env: 64, num_mini_batches: 4}
+  params: {iterations: 300, num_steps_per_env: 64, num_mini_batches: 4}
 transfer:
   references_per_regime: 20
 search:
@@ -125,7 +125,7 @@ profiles:
     # The paper's dataset sizes (82k flat / 2k soil episodes) and training budget; needs a cluster-sized collection.
     collection: {episodes: {flat: 82000, soft: 2000, bumpy: 20}, workers: 16}
     model:
-      params: {n_layer: 8, n_head: 8, n_embd: 256, context: 128, head_hidden: 256, position: learned}
+      params: {n_layer: 8, n_head: 8, n_embd: 256, context: 128, head_hidden: 256, position: learned, window: null}
     training: {epochs: 80, batches_per_epoch: 2000, warmup_steps: 1000}
     learner: {num_envs: 2048, nrd_context: 16, params: {iterations: 1000, num_mini_batches: 8}}
     search: {history: [128, 64]}

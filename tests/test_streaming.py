@@ -32,9 +32,11 @@ def unit_scale(model: CausalTransformer) -> CausalTransformer:
     return model.eval()
 
 
-def hmmwv_default_model() -> CausalTransformer:
-    """The default HMMWV model architecture with an 8-token window (its streaming variant), fresh weights."""
-    spec = load_spec(ROOT / "specs" / "hmmwv.yaml", overrides=["model.params.window=8"])
+def hmmwv_default_model(window: int | None = None) -> CausalTransformer:
+    """The default HMMWV model architecture (3-token window; or `window`), fresh weights."""
+    spec = load_spec(
+        ROOT / "specs" / "hmmwv.yaml", overrides=[] if window is None else [f"model.params.window={window}"]
+    )
     assert spec.model is not None and spec.model.plugin == "causal_transformer"
     torch.manual_seed(0)
     return unit_scale(CausalTransformer(CausalTransformerParams.model_validate(spec.model.params), 15, 3, 2))
@@ -48,9 +50,12 @@ def small(window: int = 4, layers: int = 2, position: str = "rope") -> CausalTra
 
 
 @torch.no_grad()
-def test_streamed_rollout_of_the_hmmwv_default_model_equals_a_full_forward_pass() -> None:
-    model = hmmwv_default_model()
-    assert model.params.window is not None and model.receptive_field == 29
+@pytest.mark.parametrize(("window", "field"), [(None, 9), (8, 29)])  # the default, and an 8-token window
+def test_streamed_rollout_of_the_hmmwv_default_model_equals_a_full_forward_pass(
+    window: int | None, field: int
+) -> None:
+    model = hmmwv_default_model(window)
+    assert model.params.window is not None and model.receptive_field == field
     streamer = make_streamer(model, 4)
     assert isinstance(streamer, TransformerStreamer)
     generator = torch.Generator().manual_seed(0)
@@ -73,7 +78,7 @@ def test_streamed_rollout_of_the_hmmwv_default_model_equals_a_full_forward_pass(
     assert (streamed - full).abs().max().item() < 1e-4
     # Recomputing the receptive field every step gives the same outputs on the same tokens.
     recompute = make_streamer(model, 4, "recompute")
-    assert isinstance(recompute, RecomputeStreamer) and recompute.k == 29
+    assert isinstance(recompute, RecomputeStreamer) and recompute.k == field
     recompute.reset(torch.arange(4), history)
     again = torch.stack([recompute.step(token) for token in tokens], dim=1)
     assert (again - full).abs().max().item() < 1e-4
