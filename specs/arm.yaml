@@ -71,8 +71,10 @@ task:
 shield:
   plugin: fk_box_clearance
   # The paper holds the setpoint on a rejection: an arm pressed against the hull then stalls for good (8
-  # of the 9 misses of a 91/100 policy). Sliding along the obstacle instead, the same policy reached 95/100.
-  params: {fallback: slide}
+  # of the 9 misses of a 91/100 policy). `project` moves along the obstacle instead (the clear candidate
+  # going farthest along the proposal: partial and shortened steps, the step projected onto the obstacle's
+  # tangent): 97/100, against 96/100 trained with `slide` (partial steps only) and 91/100 with `hold`.
+  params: {fallback: project}
 learner:
   plugin: rsl_rl.ppo
   # CPU-sized: 256 envs (the paper: 4096, in `paper`); the paper's PPO settings otherwise. 500 iterations
