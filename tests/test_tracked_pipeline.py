@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -38,6 +41,17 @@ def test_tracked_vehicle_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
         assert len(episode["path"]) == episode["steps"] + 1
     page = next(tmp_path.glob("tracked_vehicle/report-*/report.html")).read_text()
     assert "transfer_goals_paths.png" in page and "transfer_figure8_paths.png" in page
+    # The constant-command probe of the trained NRD against the simulator.
+    probe = [sys.executable, str(ROOT / "scripts" / "probe_commands.py"), str(ROOT / "specs" / "tracked_vehicle.yaml"),
+             "-p", "smoke", "--runs-dir", str(tmp_path), "--seconds", "1"]  # fmt: skip
+    done = subprocess.run([*probe, "--probe", "steering=1,throttle=0.6,braking=1"], capture_output=True, text=True,
+                          env={**os.environ, "COLUMNS": "120"}, check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "simulator" in done.stdout and "NRD" in done.stdout and "pose at the end" in done.stdout
+    for channel in ("vx", "vy", "wz"):
+        assert f"│ {channel} " in done.stdout
+    bad = subprocess.run([*probe, "--probe", "gas=1"], capture_output=True, text=True, check=False)
+    assert bad.returncode != 0 and "expected name=value" in bad.stdout + bad.stderr
 
 
 def test_arm_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
