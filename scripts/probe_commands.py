@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from functools import partial
 
 import numpy as np
 import torch
@@ -111,7 +112,7 @@ def main() -> None:
         at = torch.tensor(a, dtype=torch.float32)[None]
         with torch.inference_mode():
             pred = open_loop(model, meta.normalization, zt, at, prep.projection.context_codes[regime], rest,
-                             steps, bounds=bounds)  # fmt: skip
+                             steps, bounds=bounds, integrate=partial(prep.projection.integrate, dt=spec.sample_dt))  # fmt: skip
         zt, at = zt[:, : rest + steps], at[:, : rest + steps]
         table = Table(title=f"{regime}: {text} for {args.seconds:g} s (mean over the last quarter)")
         table.add_column("channel")

@@ -42,7 +42,7 @@ def main() -> None:
         model, meta = load_model(selected_checkpoint(out), prep.meta)
         t = spec.training
         one_step = one_step_errors(model, prep.projection, meta.normalization, prep.eval_episodes, prep.weights,
-                                   t.loss, t.huber_delta)  # fmt: skip
+                                   t.loss, t.huber_delta, dt=spec.sample_dt)  # fmt: skip
         report, _ = evaluate_rollouts(spec, model, prep.projection, meta.normalization, prep.eval_episodes)
         horizon = spec.selection.horizons_s[0]
         rows.append((name, {r: one_step[r]["loss"] for r in one_step},

@@ -93,6 +93,23 @@ learner:
 transfer:
   references_per_regime: 100
   seed: 12345
+search:
+  # Retain the joint angles q as learned channels (the paper, the spec itself) or integrate them from the
+  # predicted rates (trapezoidal, q_{t+1} = q_t + dt (qd_t + qd_{t+1}) / 2; q stays a model input but is
+  # not learned): ranked by the open-loop end-effector drift S. Only the better S climbs to level 3 (a
+  # policy learned in its NRD and transferred); for the spec's own candidate that reuses `abstractor run`'s.
+  alternatives:
+    q:
+      retained: {}
+      integrated:
+        overrides:
+          state.0.integral_of: shoulder_yaw_rate
+          state.1.integral_of: shoulder_pitch_rate
+          state.2.integral_of: elbow_pitch_rate
+          state.3.integral_of: wrist_pitch_rate
+  n_trials: 2
+  level3_factor: 1.0
+  transfer_metric: {column: success_rate, direction: maximize}
 profiles:
   smoke:
     backend: {params: {settle_s: 0.5}}

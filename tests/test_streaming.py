@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 import math
+from functools import partial
 
 import pytest
 import torch
 
 from abstractor.dynamics.evaluate import open_loop
-from abstractor.dynamics.projection import Normalization, Projection
+from abstractor.dynamics.projection import Normalization, Projection, channel_weights
 from abstractor.dynamics.streaming import RecomputeStreamer, make_streamer
 from abstractor.env.nrd_provider import NRDProvider
 from abstractor.env.provider import WarmStart
@@ -219,3 +220,47 @@ def test_the_graph_safe_step_indexes_the_cache_from_the_device_counter_identical
         outs.append(torch.stack([streamer.step(tokens[:, t]) for t in range(3, 50)], dim=1))
     torch.testing.assert_close(outs[0], outs[1], atol=1e-6, rtol=0)
     torch.testing.assert_close(outs[0], model(tokens)[:, 3:], atol=1e-5, rtol=0)
+
+
+@torch.no_grad()
+def test_integrated_channels_follow_the_trapezoid_of_the_predicted_rates() -> None:
+    model = small(window=4, layers=2)
+    plain = Projection(("x", "v", "w"), ("s.x", "s.v", "s.w"), (False,) * 3, ("u", "v"), ("c.u", "c.v"),
+                       (-1.0, -1.0), (1.0, 1.0), {"flat": (1.0,)})  # fmt: skip
+    integrated = Projection(*[getattr(plain, f) for f in ("state_names", "state_signals", "circular",
+                            "action_names", "action_signals", "action_low", "action_high", "context_codes")],
+                            integrals=((0, 1),))  # fmt: skip
+    assert Projection.from_json(integrated.to_json()) == integrated
+    old = {k: v for k, v in json.loads(plain.to_json()).items() if k != "integrals"}
+    assert Projection.from_json(json.dumps(old)).integrals == ()  # a checkpoint written before integrals
+    norm = Normalization((0.0,) * 3, (1.0,) * 3, (0.0, 0.0), (1.0, 1.0), (0.0, 0.02, 0.0), (0.1,) * 3,
+                         {"flat": (1.0,) * 3})  # fmt: skip
+    dt = 0.05
+    warm = WarmStart(z=torch.rand(2, 12, 3, generator=torch.Generator().manual_seed(4)), a=torch.zeros(2, 12, 2),
+                     regime=torch.zeros(2, dtype=torch.long), derived={}, seed=torch.zeros(2, dtype=torch.long))  # fmt: skip
+    paths = []
+    for projection in (plain, integrated):
+        provider = NRDProvider(model, projection, norm, {}, ("flat",), 2, dt)
+        provider.reset(torch.arange(2), warm)
+        path = [provider.z.clone()]
+        for _ in range(30):
+            provider.step(torch.zeros(2, 2))
+            path.append(provider.z.clone())
+        paths.append(torch.stack(path, dim=1))
+    free, tied = paths
+    # x is the integral of v, step by step: x_{t+1} = x_t + dt (v_t + v_{t+1}) / 2 ...
+    torch.testing.assert_close(
+        tied[:, 1:, 0], tied[:, :-1, 0] + 0.5 * dt * (tied[:, :-1, 1] + tied[:, 1:, 1])
+    )
+    # ... and not what the model predicts for it.
+    assert (
+        free[:, 1:, 0] - free[:, :-1, 0] - 0.5 * dt * (free[:, :-1, 1] + free[:, 1:, 1])
+    ).abs().max() > 1e-3
+    # Open loop does the same.
+    z = torch.cat([warm.z, torch.zeros(2, 30, 3)], dim=1)
+    pred = open_loop(model, norm, z, torch.zeros(2, 42, 2), (1.0,), seed_len=12, steps=30,
+                     integrate=partial(integrated.integrate, dt=dt))  # fmt: skip
+    torch.testing.assert_close(pred[:, 11:], tied, atol=1e-5, rtol=0)
+    # The integrated channel gets no loss weight; the others keep mean 1 over all channels.
+    weights = channel_weights("none", norm, integrated.state_names, {}, ["flat"], integrated=[0])
+    assert weights[0] == 0 and weights[1:].tolist() == [1.5, 1.5]

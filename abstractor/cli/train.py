@@ -101,7 +101,7 @@ def report(resolved: AbstractionSpec, runs_dir: Path, checkpoint: Path | None) -
     model, meta = load_model(path, prep.meta)
     t = resolved.training
     one_step = one_step_errors(model, prep.projection, meta.normalization, prep.eval_episodes, prep.weights,
-                               t.loss, t.huber_delta)  # fmt: skip
+                               t.loss, t.huber_delta, dt=resolved.sample_dt)  # fmt: skip
     report, traces = evaluate_rollouts(
         resolved, model, prep.projection, meta.normalization, prep.eval_episodes
     )

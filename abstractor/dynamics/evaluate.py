@@ -10,8 +10,9 @@ states alike, and compared by err/dist = traj_rmse / mean ground-truth path leng
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import torch
@@ -82,6 +83,7 @@ def open_loop(
     steps: int,
     mode: Mode = "auto",
     bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
+    integrate: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Roll the model open-loop from recorded history, driven by recorded actions.
 
@@ -93,6 +95,8 @@ def open_loop(
         mode: How the model is stepped (`abstractor.dynamics.streaming.make_streamer`); streaming and
             recomputing the receptive field give the same rollout.
         bounds: (low, high) each predicted state is clipped into (`Projection.state_bounds`).
+        integrate: (z_t, ẑ_{t+1}) -> ẑ_{t+1} with the integrated channels filled in, applied before the
+            bounds (`Projection.integrate` at the spec's sample_dt).
 
     Returns:
         Seed states followed by predictions. Shape: (E, seed_len + steps, n_state).
@@ -111,6 +115,8 @@ def open_loop(
     for t in range(seed_len - 1, seed_len - 1 + steps):
         delta = streamer.step(tokens(t, t + 1)[:, 0]) * stats["delta_std"] + stats["delta_mean"]
         pred[:, t + 1] = pred[:, t] + delta
+        if integrate is not None:
+            pred[:, t + 1] = integrate(pred[:, t], pred[:, t + 1])
         if bounds is not None:
             pred[:, t + 1] = torch.clamp(pred[:, t + 1], *bounds)
     return pred
@@ -183,7 +189,7 @@ def evaluate_rollouts(
             z = torch.cat([z, z[:, -1:].expand(-1, pad, -1)], dim=1)
             a = torch.cat([a, torch.zeros(a.shape[0], pad, a.shape[2])], dim=1)
         pred = open_loop(model, norm, z, a, projection.context_codes[regime], seed_len, n,
-                         bounds=projection.state_bounds())  # fmt: skip
+                         bounds=projection.state_bounds(), integrate=partial(projection.integrate, dt=dt))  # fmt: skip
         truth = z[:, : seed_len + n]
         pred_xy = integrate(
             plugin, torch.cat([pred, a[:, : seed_len + n]], -1)[..., columns].double(), seed_len
@@ -229,8 +235,12 @@ def one_step_errors(
     weights: torch.Tensor,
     loss_fn: str,
     huber_delta: float,
+    dt: float | None = None,
 ) -> dict[str, dict[str, float]]:
     """Level 1: teacher-forced loss per regime, and per-channel RMSE of Δz in physical units.
+
+    With `dt`, the deltas of integrated channels (`Projection.integrals`) are the trapezoidal steps from
+    the predicted rates, as rollouts take them, not the model's own (untrained) outputs.
 
     Returns:
         regime -> {"loss": weighted loss, "<channel>": RMSE of its one-step delta}.
@@ -240,11 +250,12 @@ def one_step_errors(
     out: dict[str, dict[str, float]] = {}
     model.eval()
     for regime, ep in episodes.items():
-        tokens, targets = [], []
+        tokens, targets, states = [], [], []
         for k in range(len(ep.ids)):
             length = int(ep.length[k])
             z, a = ep.z[k, :length].numpy(), ep.a[k, :length].numpy()
             for start in range(0, length - window, window):
+                states.append(z[start : start + window])
                 tokens.append(
                     make_tokens(
                         z[start : start + window],
@@ -261,6 +272,11 @@ def one_step_errors(
             continue
         pred = model(torch.from_numpy(np.stack(tokens)))
         target = torch.from_numpy(np.stack(targets).astype(np.float32))
+        if dt is not None and projection.integrals:
+            mean, std = (torch.from_numpy(stats[k]) for k in ("delta_mean", "delta_std"))
+            now = torch.from_numpy(np.stack(states))
+            stepped = projection.integrate(now, now + pred * std + mean, dt)
+            pred = (stepped - now - mean) / std
         out[regime] = {"loss": float(residual_loss(pred, target, weights, loss_fn, huber_delta))}
         rmse = ((pred - target) ** 2).mean(dim=(0, 1)).sqrt() * torch.from_numpy(stats["delta_std"])
         out[regime].update({name: float(v) for name, v in zip(projection.state_names, rmse, strict=True)})

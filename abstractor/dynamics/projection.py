@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -32,6 +32,8 @@ class Projection:
             spec has no context.
         state_low: Lower bound of each state channel (-inf: none); empty when no channel is bounded.
         state_high: Upper bound of each state channel (inf: none); empty like state_low.
+        integrals: (channel, its derivative) index pairs of the channels NRD rollouts integrate instead
+            of predicting (`Channel.integral_of`); empty when none is.
     """
 
     state_names: tuple[str, ...]
@@ -44,6 +46,7 @@ class Projection:
     context_codes: dict[str, tuple[float, ...]]
     state_low: tuple[float, ...] = ()
     state_high: tuple[float, ...] = ()
+    integrals: tuple[tuple[int, int], ...] = ()
 
     @property
     def n_state(self) -> int:
@@ -67,6 +70,7 @@ class Projection:
             if isinstance(value, list):
                 data[key] = tuple(value)
         data["context_codes"] = {k: tuple(v) for k, v in data["context_codes"].items()}
+        data["integrals"] = tuple(tuple(pair) for pair in data.get("integrals", ()))
         return cls(**data)
 
     @classmethod
@@ -114,6 +118,11 @@ class Projection:
             context_codes=codes,
             state_low=state_low,
             state_high=state_high,
+            integrals=tuple(
+                (i, [c.name for c in spec.state].index(c.integral_of))
+                for i, c in enumerate(spec.state)
+                if c.integral_of is not None
+            ),
         )
 
     def state_bounds(self, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -122,6 +131,19 @@ class Projection:
             return None
         low = torch.tensor(self.state_low, dtype=torch.float32, device=device)
         return low, torch.tensor(self.state_high, dtype=torch.float32, device=device)
+
+    def integrate(self, z: torch.Tensor, z_next: torch.Tensor, dt: float) -> torch.Tensor:
+        """`z_next` with its integrated channels replaced by the trapezoidal step from `z`.
+
+        x_{t+1} = x_t + dt·(ẋ_t + ẋ_{t+1})/2 for each (x, ẋ) of `integrals`, the rate ẋ_{t+1} taken from
+        `z_next`. Shapes: (..., n_state) each; returns `z_next` itself when no channel is integrated.
+        """
+        if not self.integrals:
+            return z_next
+        channel, rate = ([pair[k] for pair in self.integrals] for k in (0, 1))
+        out = z_next.clone()
+        out[..., channel] = z[..., channel] + 0.5 * dt * (z[..., rate] + z_next[..., rate])
+        return out
 
     def project(self, dataset: Dataset, episode_id: int) -> tuple[np.ndarray, np.ndarray]:
         """The state and action series of one episode, circular channels unwrapped.
@@ -229,14 +251,24 @@ def compute_normalization(
 
 
 def channel_weights(
-    mode: str, norm: Normalization, names: tuple[str, ...], explicit: dict[str, float], regimes: Iterable[str]
+    mode: str,
+    norm: Normalization,
+    names: tuple[str, ...],
+    explicit: dict[str, float],
+    regimes: Iterable[str],
+    integrated: Sequence[int] = (),
 ) -> np.ndarray:
     """Per-channel loss weights w_j, mean 1.
 
     `equal_domain_combined_std`: w_j = σ_ref,j² / mean_d σ_{j,d}² with σ_ref the pooled delta std, so a
-    channel whose variance is dominated by one domain (soil forces) does not dominate the loss.
+    channel whose variance is dominated by one domain (soil forces) does not dominate the loss. The
+    `integrated` channels (rollouts integrate them instead of taking the model's prediction) get 0.
     """
     n = len(names)
+    if integrated:
+        weights = channel_weights(mode, norm, names, explicit, regimes)
+        weights[list(integrated)] = 0.0
+        return (weights / weights.mean()).astype(np.float32)
     if mode == "none":
         return np.ones(n, dtype=np.float32)
     if mode == "explicit":

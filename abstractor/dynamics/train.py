@@ -133,9 +133,10 @@ def prepare(spec: AbstractionSpec, runs_dir: str | Path, out: Path | None = None
     t = spec.training
     weights = torch.from_numpy(
         channel_weights(
-            t.channel_weights, normalization, projection.state_names, dict(t.explicit_weights), regimes
+            t.channel_weights, normalization, projection.state_names, dict(t.explicit_weights), regimes,
+            integrated=[i for i, _ in projection.integrals],
         )
-    )
+    )  # fmt: skip
     assert spec.model is not None
     meta = CheckpointMeta(spec.model.plugin, dict(spec.model.params), projection, normalization,
                           dataset.collection_key, spec.model_dump_json(), epoch=-1)  # fmt: skip
@@ -258,7 +259,7 @@ def _validate(
 ) -> dict[str, Any]:
     t = prep.spec.training
     one_step = one_step_errors(model, prep.projection, prep.normalization, prep.eval_episodes, prep.weights,
-                               t.loss, t.huber_delta)  # fmt: skip
+                               t.loss, t.huber_delta, dt=prep.spec.sample_dt)  # fmt: skip
     started = time.perf_counter()
     rollout, _ = evaluate_rollouts(prep.spec, model, prep.projection, prep.normalization, prep.eval_episodes)
     losses = [v["loss"] for r, v in one_step.items() if r in prep.regimes] or [math.nan]

@@ -58,6 +58,7 @@ class NRDProvider(Provider):
         self.plugins = dict(derived)
         n = projection.n_state
         self.bounds = projection.state_bounds(self.device)
+        self.projection = projection
         self.z = torch.zeros(num_envs, n, device=self.device)
         self.regime = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.failed = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
@@ -99,6 +100,7 @@ class NRDProvider(Provider):
         s = self.stats
         out = self.streamer.step(self.tokens(self.z, action, self.regime)).to(self.z.dtype)
         z_next = self.z + out * s["delta_std"] + s["delta_mean"]
+        z_next = self.projection.integrate(self.z, z_next, self.dt)  # channels integrated, not learned
         if self.bounds is not None:  # the spec's physical state bounds
             z_next = torch.clamp(z_next, *self.bounds)
         bad = ~torch.isfinite(z_next).all(dim=1)

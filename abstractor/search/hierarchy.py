@@ -68,7 +68,7 @@ def level2(spec: AbstractionSpec, runs_dir: Path, progress: TrainProgress | None
         "selected_epoch": int(selection["selected_epoch"]),
         "step_flops": flops,
         "n_params": n_params,
-        "state_dim": len(spec.state),
+        "state_dim": sum(channel.integral_of is None for channel in spec.state),  # the learned channels
     }
 
 

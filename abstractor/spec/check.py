@@ -248,6 +248,26 @@ class _CrossChecker:
                         f"signal '{channel.signal}' is a {catalog[channel.signal].kind} signal;"
                         f" {role} channels need {kind} signals",
                     )
+        state_names = [c.name for c in self.spec.state]
+        integrated = {c.name for c in self.spec.state if c.integral_of is not None}
+        for i, channel in enumerate(self.spec.state):
+            rate = channel.integral_of
+            if rate is None:
+                continue
+            if rate == channel.name:
+                self.error(
+                    ("state", i, "integral_of"), f"state channel '{rate}' cannot be its own derivative"
+                )
+            elif rate not in state_names:
+                self.error(
+                    ("state", i, "integral_of"),
+                    f"unknown state channel '{rate}'{did_you_mean(rate, state_names)}",
+                )
+            elif rate in integrated:
+                self.error(
+                    ("state", i, "integral_of"),
+                    f"state channel '{rate}' is integrated itself; integral_of needs a learned channel",
+                )
         for i, action in enumerate(self.spec.action):
             if action.range is not None and not action.range[0] < action.range[1]:
                 self.error(

@@ -137,6 +137,13 @@ class Channel(SignalChannel):
         "without a reverse gear, which a learned model would otherwise let drift through zero at rest.",
         exclude_if=lambda bounds: bounds is None,  # unset: not dumped, so older stage keys still hold
     )
+    integral_of: str | None = Field(
+        default=None,
+        description="Name of the state channel that is this channel's time derivative (e.g. a joint angle's "
+        "rate): NRD rollouts integrate it, x_{t+1} = x_t + dt·(ẋ_t + ẋ_{t+1})/2, instead of learning it "
+        "(its loss weight is 0); it stays a model input.",
+        exclude_if=lambda name: name is None,  # unset: not dumped, so older stage keys still hold
+    )
 
     @model_validator(mode="after")
     def _ordered_bounds(self) -> Channel:
