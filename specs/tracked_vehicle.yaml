@@ -59,8 +59,10 @@ task:
   plugin: planar_goal_reach
   # 60 s per goal: in MuJoCo a standstill pivot under the 0.6 throttle cap turns 180 deg in about 25 s
   # (a 20 s U-turn at steering 0.7 sweeps a 15 m radius), so a goal 20-40 m behind needs more than the
-  # 30 s that every failure of a 300-step run (70/100) ran out of.
-  params: {action_repeat: 5, max_steps: 600}
+  # 30 s that every failure of a 300-step run (70/100) ran out of. Arrival needs a stop (below 1 m/s) and
+  # pays up to 50 more for stopping on the goal: 100/100 within 0.3 m, where the paper's policy hugged the
+  # 0.75 m edge and ours, without them, passed through at 4 m/s (99/100, 2 within 0.3 m).
+  params: {action_repeat: 5, max_steps: 600, stop_speed: 1.0, centre_bonus: 50.0}
 learner:
   plugin: rsl_rl.ppo
   # CPU-sized: 512 envs (the paper: 2,048 envs, 1,500 iterations, in `paper`).

@@ -21,7 +21,8 @@ Reward, per policy step, with d the distance to the goal before (d₀) and after
         + arrival_bonus·1[arrived]
 
 (the paper: 10, 0.05, 0.01, 0.05, 0.5 above 0.4 rad/s, 0.1 and 50 within 0.75 m). The goal is
-reached ("arrived") when d < `success_radius` and, when `stop_speed` is set, the speed is below it;
+reached ("arrived") when d < `success_radius` and, when `stop_speed` is set, the speed is below it
+(on a course's last waypoint: the ones before it are passed through);
 `centre_bonus` adds centre_bonus·(1 − d/success_radius) at arrival, so stopping on the goal pays
 more than stopping at the tolerance edge. Arrival terminates the episode (the last waypoint of a
 course, see below).
@@ -360,13 +361,13 @@ class PlanarGoalReach(Task):
         self.previous_distance.copy_(self.distance)
         bx, by, d = self._goal_frame(provider)
         self.heading_error.copy_(torch.atan2(by, bx))
+        last = FIGURE8_WAYPOINTS if p.course == "figure8" else 1
         hit = d < p.success_radius
-        if p.stop_speed is not None:
-            hit &= self._speed(provider) < p.stop_speed
+        if p.stop_speed is not None:  # stop on the course's last goal; pass through the waypoints before it
+            hit &= (self._speed(provider) < p.stop_speed) | (self.reached < last - 1)
         hit &= ~self.arrived
         self.hit.copy_(hit)
         self.reached += hit.long()
-        last = FIGURE8_WAYPOINTS if p.course == "figure8" else 1
         self.arrived |= hit & (self.reached >= last)
         self.distance.copy_(d)
         advance = hit & ~self.arrived

@@ -149,8 +149,10 @@ def test_arrival_can_require_stopping() -> None:
     assert float(torch.hypot(provider.z[0, 0], provider.z[0, 1])) < 0.3
 
 
-def test_figure8_chains_eight_waypoints() -> None:
-    task = make_task(num_envs=1, evaluation=True, course="figure8", figure8_size=15.0, max_steps=2000)
+@pytest.mark.parametrize("stop_speed", [None, 0.3])
+def test_figure8_chains_eight_waypoints(stop_speed: float | None) -> None:
+    task = make_task(num_envs=1, evaluation=True, course="figure8", figure8_size=15.0, max_steps=2000,
+                     stop_speed=stop_speed)  # fmt: skip
     env = TaskEnv(task, KinematicProvider(1), auto_reset=False)
     course = figure8_waypoints(15.0)
     assert torch.allclose(course[-1], torch.zeros(2, dtype=torch.float64), atol=1e-12) and torch.allclose(
@@ -165,14 +167,18 @@ def test_figure8_chains_eight_waypoints() -> None:
     record()
     obs = env.obs
     goals = [task.goal[0].clone()]
+    passing = []  # the speed at each waypoint reached before the last
     for _ in range(2000):
         obs, _, terminated, truncated, _ = env.step(pursuit(task, obs))
         record()
         if not torch.equal(task.goal[0], goals[-1]):
             goals.append(task.goal[0].clone())
+            passing.append(trace["speed"][-1])
         if bool(terminated[0] | truncated[0]):
             break
     assert bool(task.arrived[0]) and int(task.reached[0]) == 8 and len(goals) == 8
+    if stop_speed is not None:  # waypoints are passed through, the last one needs a stop
+        assert max(passing) > stop_speed and trace["speed"][-1] < stop_speed, (passing, trace["speed"][-1])
     summary = task.summarize_episode(0, {k: np.array(v) for k, v in trace.items()}, "terminated")
     assert summary["success"] and summary["waypoints"] == 8 and len(summary["goals"]) == 8
     assert 0.3 < summary["path_efficiency"] <= 1.0
