@@ -28,6 +28,7 @@ from rich.table import Table
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.evaluate import integrate, open_loop, trajectory_plugin
 from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
+from abstractor.env.backend_provider import default_commands
 from abstractor.env.build import build_backend
 from abstractor.errors import AbstractorError, UsageError
 from abstractor.registry import validate_params
@@ -52,7 +53,7 @@ def simulate(
     backend = build_backend(spec)
     catalog = backend.catalog()
     commands = catalog.of_kind("command")
-    default = np.array([0.0 if s.bounds is None else float(np.clip(0.0, *s.bounds)) for s in commands])
+    default = default_commands(commands)
     state_columns = [catalog.index(c.signal) for c in spec.state]
     action_columns = [commands.names.index(a.signal) for a in spec.action]
     held = default.copy()

@@ -7,13 +7,18 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from abstractor.contracts.backend import Backend, Simulation, StepInfo
+from abstractor.contracts.backend import Backend, SignalCatalog, Simulation, StepInfo
 from abstractor.contracts.derived import Derived
 from abstractor.dynamics.projection import Projection
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
 from abstractor.spec import AbstractionSpec
+
+
+def default_commands(commands: SignalCatalog) -> np.ndarray:
+    """The command a simulator gets for signals the policy does not drive: 0, clipped to each bounds."""
+    return np.array([0.0 if s.bounds is None else float(np.clip(0.0, *s.bounds)) for s in commands])
 
 
 class BackendProvider(Provider):
@@ -48,9 +53,7 @@ class BackendProvider(Provider):
         commands = catalog.of_kind("command")
         self.command_names = commands.names
         self.action_to_command = [self.command_names.index(s) for s in projection.action_signals]
-        self.command_default = np.array(
-            [0.0 if s.bounds is None else float(np.clip(0.0, *s.bounds)) for s in commands]
-        )
+        self.command_default = default_commands(commands)
         self.truth: dict[str, list[int | None]] = {}
         for name, (plugin, _) in derived.items():
             mapping = spec.derived[name].truth
