@@ -113,6 +113,20 @@ def test_constraints_and_bad_search_sections() -> None:
         )
 
 
+def test_state_dim_counts_learned_channels_only() -> None:
+    """An integrated channel (``integral_of``) is not learned: the arm's integrated-q candidate learns 4 of 8,
+    and search.max_state_dim rules on that count, like the state-dimension objective."""
+    source = SpecSource(ROOT / "specs" / "arm.yaml", "smoke")
+    space = SearchSpace.of(source.load())
+    for option in ("retained", "integrated"):
+        params = {**space.base(), "alt.q": option}
+        spec = compile_candidate(source, space, params, budget=True)
+        learned = sum(channel.integral_of is None for channel in spec.state)
+        assert space.state_dim(params) == learned == (8 if option == "retained" else 4)
+    limited = SearchSpace.of(source.load(["search.max_state_dim=4"]))
+    assert [p["alt.q"] for p in limited.grid()] == ["integrated"]
+
+
 def test_cli_refuses_bad_input_in_one_sentence(tmp_path: Path) -> None:
     cases = {
         ("-o", "search=null"): "spec 'hmmwv' has no search section",

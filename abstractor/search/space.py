@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,9 @@ Params = dict[str, Any]
 
 GRID_LIMIT = 100_000
 """Largest candidate space the grid sampler enumerates."""
+
+INTEGRAL_OVERRIDE = re.compile(r"state\.(\d+)\.integral_of")
+"""An option override that makes a kept state channel integrated (not learned)."""
 
 
 def yaml_value(value: Any) -> str:
@@ -169,8 +173,16 @@ class SearchSpace:
         return dropped
 
     def state_dim(self, params: Params) -> int:
+        """The channels a candidate learns: kept ones that are not integrated (``integral_of``)."""
         dropped = self.dropped_channels(params)
-        return sum(channel.name not in dropped for channel in self.spec.state)
+        kept = [channel for channel in self.spec.state if channel.name not in dropped]
+        integrated = {i for i, channel in enumerate(kept) if channel.integral_of is not None}
+        for option in self.options(params).values():  # `state.N.integral_of` indexes the kept channels
+            for key, value in option.overrides.items():
+                found = INTEGRAL_OVERRIDE.fullmatch(key)
+                if found:
+                    (integrated.add if value is not None else integrated.discard)(int(found.group(1)))
+        return len(kept) - len(integrated & set(range(len(kept))))
 
     def violation(self, params: Params) -> str | None:
         """Which constraint `params` breaks, or None."""
