@@ -255,6 +255,11 @@ def test_smoke_search_end_to_end(dataset: Path) -> None:
         )
         assert row["state_dim"] == best["state_dim"] - (4 if row["deleted"] != "context" else 0)
         assert row["deleted"] in out
+        # Deletion level 2: a transfer is shown only when a trial of the study measured that candidate.
+        measured = [t.user_attrs["level3"]["value"] for t in trials
+                    if t.user_attrs["candidate"] == row["candidate"] and "level3" in t.user_attrs]  # fmt: skip
+        transfer = row["metrics"]["transfer"]
+        assert transfer == measured[0] if measured else transfer is None  # NaN is written as null
     for name in ("pareto.png", "history.png", "importances.png"):
         assert (summary_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     assert (summary_dir / "report.html").is_file() and len(

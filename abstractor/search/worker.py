@@ -198,14 +198,24 @@ class Worker:
 
         return level2(spec, self.runs_dir, progress)
 
-    def measure_level3(self, spec: AbstractionSpec, number: int | None) -> dict[str, Any]:
-        """Level 3, from an earlier trial of the same candidate and metric or measured here."""
+    def earlier_level3(self, spec: AbstractionSpec, number: int | None) -> dict[str, Any] | None:
+        """Level 3 of an earlier trial of the same candidate with the same transfer metric, or None."""
         metric = self.space.search.transfer_metric
-        assert metric is not None
+        if metric is None:
+            return None
         for earlier in self._earlier(train_key(spec), number):
             found = earlier.user_attrs.get("level3")
             if found and found.get("metric") == metric.model_dump(mode="json"):
                 return {**found, "reused": True, "reused_from": earlier.number}
+        return None
+
+    def measure_level3(self, spec: AbstractionSpec, number: int | None) -> dict[str, Any]:
+        """Level 3, from an earlier trial of the same candidate and metric or measured here."""
+        metric = self.space.search.transfer_metric
+        assert metric is not None
+        found = self.earlier_level3(spec, number)
+        if found is not None:
+            return found
         self.events.say("  level 3: policy learning in the NRD, then transfer to the simulator "
                         "(the learner's output: level3.log in the policy directory)")  # fmt: skip
         result = level3(spec, self.runs_dir, metric, self.events.say)
@@ -228,6 +238,8 @@ class Worker:
                     entry["level2"] = self.measure_level2(spec, None)
                     if level >= 3 and self.space.search.deletion_level >= 3:
                         entry["level3"] = self.measure_level3(spec, None)
+                    elif level >= 3 and (found := self.earlier_level3(spec, None)) is not None:
+                        entry["level3"] = found  # a trial of the grid measured it already: shown, not rerun
             except Exception as exc:
                 entry["error"] = one_line(exc)
                 self.events.say(f"  deletion of {name} failed: {entry['error']}")
