@@ -27,7 +27,7 @@ from abstractor.dynamics.train import train_key
 from abstractor.search import SearchSpace, SpecSource, search_dir
 from abstractor.search.hierarchy import transfer_value
 from abstractor.search.space import compile_candidate
-from abstractor.search.study import counted, is_surplus, requeue
+from abstractor.search.study import counted, is_surplus, open_storage, requeue
 from abstractor.search.worker import Worker
 from abstractor.spec import SpecError, load_spec
 from abstractor.spec.models import TransferMetric
@@ -363,15 +363,19 @@ def test_a_killed_worker_loses_nothing_and_its_trial_is_retried(dataset: Path, t
     )
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     victim = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-    url = f"sqlite:///{search_dir(load_spec(SPEC, 'smoke', [*overrides, 'search.max_level=2']), runs) / 'study.db'}"
+    spec = load_spec(SPEC, "smoke", [*overrides, "search.max_level=2"])
+    url = f"sqlite:///{search_dir(spec, runs) / 'study.db'}"
     deadline = time.monotonic() + 120
     running: list[optuna.trial.FrozenTrial] = []
     while not running and time.monotonic() < deadline and victim.poll() is None:
         time.sleep(0.2)
-        if Path(url.removeprefix("sqlite:///")).is_file() and "killed" in optuna.get_all_study_names(url):
-            running = optuna.load_study(study_name="killed", storage=url).get_trials(
-                states=(TrialState.RUNNING,)
-            )
+        if Path(url.removeprefix("sqlite:///")).is_file():
+            # The worker may be creating the tables right now: open as a worker does, with its retries.
+            storage = open_storage(url, spec.search)
+            if "killed" in optuna.get_all_study_names(storage):
+                running = optuna.load_study(study_name="killed", storage=storage).get_trials(
+                    states=(TrialState.RUNNING,)
+                )
     assert running, "the first worker never started a trial"
     time.sleep(1.0)
     victim.send_signal(signal.SIGKILL)
