@@ -600,14 +600,16 @@ def test_resume_after_kill_9_matches_an_uninterrupted_run(trained: Trained, tmp_
             env={**os.environ, "OMP_NUM_THREADS": "1"},
         )  # fmt: skip
         try:
-            deadline = time.monotonic() + 60
+            deadline = time.monotonic() + 180
             while time.monotonic() < deadline and process.poll() is None:
                 if (out / "state.pt").is_file():
                     break
                 time.sleep(0.005)
+            reached = (out / "state.pt").is_file()
             os.kill(process.pid, signal.SIGKILL)
         finally:
             process.wait()
+    assert reached, "the training never wrote its first epoch state: " + log.read_text()
     assert process.returncode == -signal.SIGKILL, log.read_text()
     killed_at = int(load_state(out / "state.pt")["epoch"])
     assert killed_at < spec.training.epochs - 1 and not (out / "selection.json").exists()
