@@ -19,18 +19,23 @@ from pathlib import Path
 import optuna
 import pytest
 from optuna.trial import TrialState
+from pydantic import BaseModel, ConfigDict
 from typer.testing import CliRunner
 
+from abstractor import registry as reg
 from abstractor.cli.main import app
 from abstractor.data import collect, collection_key
 from abstractor.dynamics.train import train_key
+from abstractor.env.learn import learn_dir
+from abstractor.errors import UsageError
 from abstractor.search import SearchSpace, SpecSource, search_dir
-from abstractor.search.hierarchy import transfer_value
+from abstractor.search.hierarchy import seeded, transfer_key, transfer_value
+from abstractor.search.run import search_key
 from abstractor.search.space import compile_candidate
 from abstractor.search.study import counted, is_surplus, open_storage, requeue
 from abstractor.search.worker import Worker
 from abstractor.spec import SpecError, load_spec
-from abstractor.spec.models import TransferMetric
+from abstractor.spec.models import LearnerSection, TransferMetric
 from tests.conftest import ROOT
 
 SPEC = ROOT / "specs" / "hmmwv.yaml"
@@ -195,8 +200,6 @@ def test_gate_and_transfer_metric() -> None:
     }
     value, rows, battery = transfer_value(data, TransferMetric(column="median_xy_rmse"))
     assert value == pytest.approx(0.3) and rows == {"flat": 0.2, "soft": 0.4} and battery == "references"
-    from abstractor.errors import UsageError
-
     with pytest.raises(UsageError, match="no column 'success' \\(columns: median_xy_rmse\\)"):
         transfer_value(data, TransferMetric(column="success"))
 
@@ -274,6 +277,62 @@ def test_smoke_search_end_to_end(dataset: Path) -> None:
     assert trials[3].user_attrs["gate"] == "level 3 off (search.max_level 2)"
 
 
+def test_level3_learns_one_policy_per_learner_seed_and_ranks_their_mean(
+    dataset: Path, tmp_path: Path
+) -> None:
+    runs = copy_dataset(dataset, tmp_path / "runs")
+    args = ["search", str(SPEC), "-p", "smoke", "--runs-dir", str(runs), "--n-trials", "1", "--no-deletion",
+            "-o", "search.groups={}", "-o", "search.history=[]", "-o", "search.level3_seeds=2"]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "learner seed 2/2" in result.output
+    spec = load_spec(SPEC, "smoke", ["search.groups={}", "search.history=[]", "search.level3_seeds=2"])
+    study = optuna.load_study(
+        study_name=f"hmmwv-{search_key(spec)}", storage=f"sqlite:///{search_dir(spec, runs) / 'study.db'}"
+    )
+    (trial,) = study.get_trials()
+    level3 = trial.user_attrs["level3"]
+    seeds = level3["seeds"]
+    assert [s["seed_offset"] for s in seeds] == [0, 1] and len({s["policy_dir"] for s in seeds}) == 2
+    metric = spec.search.transfer_metric  # type: ignore[union-attr]
+    base = compile_candidate(SMOKE, SearchSpace.of(spec), trial.params, budget=True)
+    for offset, measured in enumerate(seeds):
+        policy = learn_dir(seeded(base, offset), runs)
+        assert measured["policy_dir"] == str(policy)  # seed offset 0 is the spec's own policy
+        data = json.loads((policy / f"transfer-{transfer_key(base)}.json").read_text())
+        assert measured["value"] == transfer_value(data, metric)[0]
+    values = [s["value"] for s in seeds]
+    assert level3["value"] == pytest.approx(sum(values) / 2)
+    assert level3["spread"] == pytest.approx(abs(values[0] - values[1]) / math.sqrt(2))
+    assert level3["rows"] == pytest.approx(
+        {g: (seeds[0]["rows"][g] + seeds[1]["rows"][g]) / 2 for g in level3["rows"]}
+    )
+    assert "±" in result.output  # the ranking shows the mean and its spread
+    # One seed is the default and keeps the search's key; several make a study of their own.
+    assert search_key(load_spec(SPEC, "smoke", ["search.level3_seeds=1"])) == search_key(
+        load_spec(SPEC, "smoke")
+    )
+    assert search_key(spec) != search_key(load_spec(SPEC, "smoke", ["search.groups={}", "search.history=[]"]))
+
+
+class SeedlessParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    iterations: int = 1
+
+
+def test_level3_seeds_need_a_learner_with_a_seed() -> None:
+    spec = SMOKE.load()
+    assert seeded(spec, 0) is spec
+    assert seeded(spec, 2).learner.params["seed"] == 2 and spec.learner.params.get("seed", 0) == 0  # type: ignore[union-attr]
+    reg.learners.add("toy.seedless", object, params=SeedlessParams)
+    try:
+        seedless = spec.model_copy(update={"learner": LearnerSection(plugin="toy.seedless")})
+        with pytest.raises(UsageError, match=r"the learner 'toy\.seedless' has no seed param to vary"):
+            seeded(seedless, 1)
+    finally:
+        reg.learners.remove("toy.seedless")
+
+
 @pytest.fixture(scope="module")
 def postgres() -> Iterator[str]:
     """A throwaway PostgreSQL server on a free port of 127.0.0.1 (trust auth); its URL."""
@@ -313,9 +372,21 @@ def test_two_workers_share_one_postgresql_study(dataset: Path, postgres: str, tm
     runs = copy_dataset(dataset, tmp_path / "runs")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     command = worker_command(runs, "--storage", postgres, "--study", "two-workers", "--n-trials", "4")
-    workers = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-               for _ in range(2)]  # fmt: skip
-    outputs = [w.communicate(timeout=600)[0] for w in workers]
+    logs = [
+        tmp_path / f"worker-{i}.log" for i in range(2)
+    ]  # files, not pipes: neither can block on a full pipe
+    workers = []
+    try:
+        for log in logs:
+            with log.open("w") as handle:
+                workers.append(subprocess.Popen(command, stdout=handle, stderr=subprocess.STDOUT, env=env))
+        for w in workers:
+            w.wait(timeout=600)
+    finally:
+        for w in workers:
+            w.kill()
+            w.wait()
+    outputs = [log.read_text() for log in logs]
     for w, output in zip(workers, outputs, strict=True):
         assert w.returncode == 0, output
     shared = optuna.load_study(study_name="two-workers", storage=postgres).get_trials()
@@ -357,32 +428,36 @@ def load_study_named(runs: Path, name: str, args: list[str]) -> list[optuna.tria
 def test_a_killed_worker_loses_nothing_and_its_trial_is_retried(dataset: Path, tmp_path: Path) -> None:
     runs = copy_dataset(dataset, tmp_path / "runs")
     overrides = ["search.groups={}", "search.history=[]", "search.heartbeat_s=1", "search.grace_s=2",
-                 "search.training={batches_per_epoch: 150}"]  # fmt: skip
+                 "search.training={batches_per_epoch: 1000}"]  # fmt: skip
     command = worker_command(
         runs, "--study", "killed", "--n-trials", "2", *[x for o in overrides for x in ("-o", o)]
     )
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    victim = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     spec = load_spec(SPEC, "smoke", [*overrides, "search.max_level=2"])
     url = f"sqlite:///{search_dir(spec, runs) / 'study.db'}"
-    deadline = time.monotonic() + 120
-    running: list[optuna.trial.FrozenTrial] = []
-    while not running and time.monotonic() < deadline and victim.poll() is None:
-        time.sleep(0.2)
-        if Path(url.removeprefix("sqlite:///")).is_file():
-            # The worker may be creating the tables right now: open as a worker does, with its retries.
-            storage = open_storage(url, spec.search)
-            if "killed" in optuna.get_all_study_names(storage):
-                running = optuna.load_study(study_name="killed", storage=storage).get_trials(
-                    states=(TrialState.RUNNING,)
-                )
-    assert running, "the first worker never started a trial"
-    time.sleep(1.0)
-    victim.send_signal(signal.SIGKILL)
-    victim.wait()
-    # Read back after the kill: first seen RUNNING, the trial may not have had its params suggested yet.
-    killed = optuna.load_study(study_name="killed", storage=url).trials[running[0].number]
-    assert killed.state == TrialState.RUNNING
+    victim = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        # Kill it while it trains its first trial: once the trial has its candidate (the train key is set
+        # just before training, which takes seconds at this budget).
+        deadline = time.monotonic() + 180
+        training: list[optuna.trial.FrozenTrial] = []
+        while not training and time.monotonic() < deadline and victim.poll() is None:
+            time.sleep(0.1)
+            if Path(url.removeprefix("sqlite:///")).is_file():
+                # The worker may be creating the tables right now: open as a worker does, with its retries.
+                storage = open_storage(url, spec.search)
+                if "killed" in optuna.get_all_study_names(storage):
+                    running = optuna.load_study(study_name="killed", storage=storage).get_trials(
+                        states=(TrialState.RUNNING,)
+                    )
+                    training = [t for t in running if "train_key" in t.user_attrs]
+        assert training, "the first worker never started training a trial"
+        victim.send_signal(signal.SIGKILL)
+    finally:
+        victim.kill()
+        victim.wait()
+    killed = optuna.load_study(study_name="killed", storage=url).trials[training[0].number]
+    assert killed.state == TrialState.RUNNING and killed.params == training[0].params
     rescuer = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
     assert rescuer.returncode == 0, rescuer.stdout + rescuer.stderr
     trials = optuna.load_study(study_name="killed", storage=url).get_trials()

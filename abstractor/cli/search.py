@@ -18,6 +18,7 @@ from abstractor.cli.spec import OverrideOpt, ProfileOpt, SpecPath
 from abstractor.cli.train import RunsOpt
 from abstractor.data import CollectionProgress
 from abstractor.search import SearchEvents, SearchResult, SpecSource, run_search
+from abstractor.search.hierarchy import transfer_text
 from abstractor.search.outputs import change, percent
 from abstractor.search.space import SearchSpace
 
@@ -150,7 +151,7 @@ def print_ranking(out: Console, result: SearchResult, space: SearchSpace) -> Non
             f"{r.number}{mark}", str(r.front or ""), "" if r.level is None else str(r.level), r.label,
             str(r.state_dim or ""), _number(r.step_flops / 1e6, 3), _number(r.score),
             *[percent(r.err_per_distance.get(g, math.nan)) for g in result.regimes],
-            _number(r.transfer["value"]) if r.transfer else "", r.error or r.gate or r.state.lower(),
+            transfer_text(r.transfer), r.error or r.gate or r.state.lower(),
         )  # fmt: skip
     out.print(table)
 

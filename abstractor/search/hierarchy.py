@@ -24,6 +24,7 @@ from typing import Any
 
 import torch
 
+from abstractor import registry
 from abstractor.errors import UsageError
 from abstractor.runs import stage_key
 from abstractor.spec import AbstractionSpec
@@ -92,19 +93,68 @@ def transfer_key(spec: AbstractionSpec) -> str:
     return stage_key(spec, ("transfer", "derived", "backend", "regimes"))
 
 
+def seeded(spec: AbstractionSpec, offset: int) -> AbstractionSpec:
+    """`spec` with its learner's `seed` param advanced by `offset` (0: `spec` itself).
+
+    Raises:
+        UsageError: the learner has no `seed` param.
+    """
+    if offset == 0:
+        return spec
+    assert spec.learner is not None
+    info = registry.learners.get(spec.learner.plugin)
+    if "seed" not in info.params.model_fields:
+        raise UsageError(f"search.level3_seeds: the learner '{spec.learner.plugin}' has no seed param to vary; "
+                         "set search.level3_seeds to 1")  # fmt: skip
+    seed = int(registry.validate_params(info.params, spec.learner.params).seed)  # type: ignore[attr-defined]
+    learner = spec.learner.model_copy(update={"params": {**spec.learner.params, "seed": seed + offset}})
+    return spec.model_copy(update={"learner": learner})
+
+
 def level3(
-    spec: AbstractionSpec, runs_dir: Path, metric: TransferMetric, say: Say = _quiet
+    spec: AbstractionSpec, runs_dir: Path, metric: TransferMetric, say: Say = _quiet, seeds: int = 1
 ) -> dict[str, Any]:
-    """Learn the candidate's policy in its NRD and transfer it (each reused when already done).
+    """Learn the candidate's policies in its NRD, one per learner seed, and transfer them (each reused
+    when already done). The metric is the mean over the seeds; `spread` is their sample standard deviation.
 
     Returns:
-        {"reused", "wall_s", "battery", "column", "direction", "value", "rows" (group -> value),
-        "policy_dir", "log" (the learner's console output)}.
+        {"reused", "wall_s", "battery", "column", "direction", "value", "rows" (group -> mean value),
+        "spread", "seeds" (per seed: "seed_offset", "value", "rows", "policy_dir", "reused"),
+        "policy_dir", "log" (the first seed's)}.
     """
+    started = time.perf_counter()
+    runs = []
+    for offset in range(seeds):
+        if seeds > 1:
+            say(f"  level 3, learner seed {offset + 1}/{seeds}")
+        runs.append({"seed_offset": offset, **_level3_once(seeded(spec, offset), runs_dir, metric, say)})
+    values = [run["value"] for run in runs]
+    rows = {group: sum(run["rows"][group] for run in runs) / seeds for group in runs[0]["rows"]}
+    mean = sum(values) / seeds
+    spread = math.sqrt(sum((v - mean) ** 2 for v in values) / (seeds - 1)) if seeds > 1 else 0.0
+    first = runs[0]
+    return {
+        "reused": all(run["reused"] for run in runs),
+        "wall_s": time.perf_counter() - started,
+        "battery": first["battery"],
+        "column": metric.column,
+        "direction": metric.direction,
+        "value": mean,
+        "rows": rows,
+        "spread": spread,
+        "seeds": [
+            {k: run[k] for k in ("seed_offset", "value", "rows", "policy_dir", "reused")} for run in runs
+        ],
+        "policy_dir": first["policy_dir"],
+        "log": first["log"],
+    }
+
+
+def _level3_once(spec: AbstractionSpec, runs_dir: Path, metric: TransferMetric, say: Say) -> dict[str, Any]:
+    """One policy of `spec` learned and transferred, or read back from its cached transfer."""
     from abstractor.env.learn import learn, learn_dir
     from abstractor.env.transfer import transfer
 
-    started = time.perf_counter()
     policy = learn_dir(spec, runs_dir)
     cached = policy / f"transfer-{transfer_key(spec)}.json"
     reused = cached.is_file()
@@ -120,17 +170,8 @@ def level3(
         shutil.copyfile(path, tmp)
         tmp.replace(cached)
     value, rows, battery = transfer_value(json.loads(cached.read_text()), metric)
-    return {
-        "reused": reused,
-        "wall_s": time.perf_counter() - started,
-        "battery": battery,
-        "column": metric.column,
-        "direction": metric.direction,
-        "value": value,
-        "rows": rows,
-        "policy_dir": str(policy),
-        "log": str(log),
-    }
+    return {"reused": reused, "battery": battery, "value": value, "rows": rows, "policy_dir": str(policy),
+            "log": str(log)}  # fmt: skip
 
 
 def transfer_value(data: dict[str, Any], metric: TransferMetric) -> tuple[float, dict[str, float], str]:
@@ -157,6 +198,16 @@ def transfer_value(data: dict[str, Any], metric: TransferMetric) -> tuple[float,
         value = summary[group][metric.column]
         rows[group] = float(value) if isinstance(value, int | float) and value is not None else math.nan
     return sum(rows.values()) / len(rows), rows, name
+
+
+def transfer_text(result: dict[str, Any] | None) -> str:
+    """A level-3 result's metric for a table: "0.388", or "0.388 ± 0.021" over several learner seeds."""
+    if not result:
+        return ""
+    text = f"{result['value']:.4g}"
+    if len(result.get("seeds") or ()) > 1:  # results of before level3_seeds have no "seeds"
+        text += f" ± {result['spread']:.2g}"
+    return text
 
 
 def transfer_error(result: dict[str, Any] | None) -> float:

@@ -12,6 +12,7 @@ from typing import Any
 import yaml
 
 from abstractor.report.html import table_html, write_report
+from abstractor.search.hierarchy import transfer_text
 from abstractor.search.results import TrialRow
 from abstractor.search.space import SearchSpace, SpecSource
 
@@ -47,7 +48,7 @@ def write_best_spec(source: SpecSource, space: SearchSpace, best: TrialRow, stud
     header = [
         f"# Best candidate of abstractor search study '{study}' (trial {best.number}): {best.label}.",
         f"# Open-loop score S {best.score:.4g}, state dim {best.state_dim}, level {best.level} reached"
-        + (f", transfer {best.transfer['column']} {best.transfer['value']:.4g}." if best.transfer else "."),
+        + (f", transfer {best.transfer['column']} {transfer_text(best.transfer)}." if best.transfer else "."),
         f"# From {source.path}" + (f" -p {source.profile}" if source.profile else "")
         + "".join(f" -o '{o}'" for o in (*source.overrides, *overrides)) + ".",
     ]  # fmt: skip
@@ -62,7 +63,7 @@ def write_best_spec(source: SpecSource, space: SearchSpace, best: TrialRow, stud
 
 def write_trials_csv(rows: list[TrialRow], regimes: list[str], path: Path) -> Path:
     columns = ["number", "state", "front", "level", "candidate", "state_dim", "step_flops", "score",
-               *[f"err_per_distance_{r}" for r in regimes], "one_step_loss", "transfer", "gate", "error"]  # fmt: skip
+               *[f"err_per_distance_{r}" for r in regimes], "one_step_loss", "transfer", "transfer_spread", "gate", "error"]  # fmt: skip
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with tmp.open("w", newline="") as handle:
         writer = csv.writer(handle)
@@ -70,9 +71,14 @@ def write_trials_csv(rows: list[TrialRow], regimes: list[str], path: Path) -> Pa
         for r in rows:
             writer.writerow([r.number, r.state, r.front, r.level, r.label, r.state_dim, r.step_flops, r.score,
                              *[r.err_per_distance.get(g, "") for g in regimes], r.one_step_loss,
-                             r.transfer["value"] if r.transfer else "", r.gate, r.error])  # fmt: skip
+                             r.transfer["value"] if r.transfer else "", spread(r.transfer), r.gate, r.error])  # fmt: skip
     tmp.replace(path)
     return path
+
+
+def spread(transfer: dict[str, Any] | None) -> float | str:
+    """The standard deviation of a level-3 result over its learner seeds ("" for one seed or none)."""
+    return transfer["spread"] if transfer and len(transfer.get("seeds") or ()) > 1 else ""
 
 
 def percent(value: float) -> str:
@@ -89,7 +95,7 @@ def write_html(out: Path, title: str, rows: list[TrialRow], regimes: list[str], 
         {"trial": r.number, "state": r.state, "front": r.front or "", "level": r.level if r.level is not None else "",
          "candidate": r.label, "state dim": r.state_dim or "", "MFLOP/step": r.step_flops / 1e6, "S": r.score,
          **{f"{g} err/dist": percent(r.err_per_distance.get(g, math.nan)) for g in regimes},
-         "transfer": r.transfer["value"] if r.transfer else "", "gate / error": r.error or r.gate}
+         "transfer": transfer_text(r.transfer), "gate / error": r.error or r.gate}
         for r in rows
     ]  # fmt: skip
     columns = list(ranking[0]) if ranking else []

@@ -19,6 +19,7 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from abstractor.errors import AbstractorError, UsageError
 from abstractor.runs import run_dir, stage_key
+from abstractor.search.hierarchy import seeded
 from abstractor.search.outputs import write_best_spec, write_html, write_json, write_trials_csv
 from abstractor.search.plots import history_figure, importance_figure, pareto_figure
 from abstractor.search.results import TrialRow, best_row, counts, deletion_rows, study_rows
@@ -93,6 +94,8 @@ def run_search(
     key = search_key(base)
     name = study_name or f"{base.name}-{key}"
     check_space(source, space)
+    if space.search.level3_seeds > 1 and base.learner is not None:
+        seeded(base, 1)  # a learner without a seed fails now, not at the first level 3
     directory = search_dir(base, runs_dir)
     url = storage_url(space.search, directory, storage)
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # the worker reports trials itself

@@ -26,7 +26,7 @@ from abstractor.data import CollectionProgress, collect
 from abstractor.data.metadata import collection_key
 from abstractor.dynamics.train import train_key
 from abstractor.runs import run_dir
-from abstractor.search.hierarchy import level2, level3
+from abstractor.search.hierarchy import level2, level3, transfer_text
 from abstractor.search.space import Params, SearchSpace, SpecSource, compile_candidate
 from abstractor.search.study import is_surplus, requeue
 from abstractor.spec import AbstractionSpec
@@ -218,7 +218,7 @@ class Worker:
             return found
         self.events.say("  level 3: policy learning in the NRD, then transfer to the simulator "
                         "(the learner's output: level3.log in the policy directory)")  # fmt: skip
-        result = level3(spec, self.runs_dir, metric, self.events.say)
+        result = level3(spec, self.runs_dir, metric, self.events.say, self.space.search.level3_seeds)
         return {**result, "metric": metric.model_dump(mode="json")}
 
     def deletion_tests(self, best: Params, level: int) -> dict[str, dict[str, Any]]:
@@ -252,7 +252,7 @@ def describe(attrs: dict[str, Any], values: list[float]) -> str:
     text = f"level {attrs.get('level')}: S {values[0]:.4g}, {values[1] / 1e6:.3g} MFLOP/step, state dim {int(values[2])}"
     found = attrs.get("level3")
     if found:
-        text += f", transfer {found['column']} {found['value']:.4g}"
+        text += f", transfer {found['column']} {transfer_text(found)}"
     if attrs.get("level2", {}).get("reused"):
         text += " (reused)"
     return text

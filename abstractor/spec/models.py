@@ -335,6 +335,12 @@ class Search(StrictModel):
     transfer_metric: TransferMetric | None = Field(
         default=None, description="What level 3 is ranked by; required for level 3 to run."
     )
+    level3_seeds: PositiveInt = Field(
+        default=1,
+        exclude_if=lambda seeds: seeds == 1,  # one: not dumped, so older search keys still hold
+        description="Policies learned per level-3 candidate, with learner seeds seed, seed + 1, ...; its "
+        "transfer metric is their mean (one PPO run is noisy: telling close candidates apart needs several).",
+    )
     deletion_level: Literal[2, 3] = Field(
         default=2,
         description="Level of the deletion tests of the best candidate's groups (3 only when it reached 3).",
