@@ -3,6 +3,7 @@ crashed trials and a worker killed with SIGKILL."""
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -308,6 +309,9 @@ def test_level3_learns_one_policy_per_learner_seed_and_ranks_their_mean(
         {g: (seeds[0]["rows"][g] + seeds[1]["rows"][g]) / 2 for g in level3["rows"]}
     )
     assert "±" in result.output  # the ranking shows the mean and its spread
+    with (search_dir(spec, runs) / study.study_name / "trials.csv").open() as handle:
+        (row,) = csv.DictReader(handle)
+    assert float(row["transfer"]) == level3["value"] and float(row["transfer_spread"]) == level3["spread"]
     # One seed is the default and keeps the search's key; several make a study of their own.
     assert search_key(load_spec(SPEC, "smoke", ["search.level3_seeds=1"])) == search_key(
         load_spec(SPEC, "smoke")

@@ -200,14 +200,19 @@ def transfer_value(data: dict[str, Any], metric: TransferMetric) -> tuple[float,
     return sum(rows.values()) / len(rows), rows, name
 
 
+def transfer_spread(result: dict[str, Any] | None) -> float | None:
+    """The standard deviation of a level-3 result over its learner seeds; None for one seed or none."""
+    if not result or len(result.get("seeds") or ()) < 2:  # results of before level3_seeds have no "seeds"
+        return None
+    return float(result["spread"])
+
+
 def transfer_text(result: dict[str, Any] | None) -> str:
     """A level-3 result's metric for a table: "0.388", or "0.388 ± 0.021" over several learner seeds."""
     if not result:
         return ""
-    text = f"{result['value']:.4g}"
-    if len(result.get("seeds") or ()) > 1:  # results of before level3_seeds have no "seeds"
-        text += f" ± {result['spread']:.2g}"
-    return text
+    spread = transfer_spread(result)
+    return f"{result['value']:.4g}" + ("" if spread is None else f" ± {spread:.2g}")
 
 
 def transfer_error(result: dict[str, Any] | None) -> float:

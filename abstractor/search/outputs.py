@@ -12,7 +12,7 @@ from typing import Any
 import yaml
 
 from abstractor.report.html import table_html, write_report
-from abstractor.search.hierarchy import transfer_text
+from abstractor.search.hierarchy import transfer_spread, transfer_text
 from abstractor.search.results import TrialRow
 from abstractor.search.space import SearchSpace, SpecSource
 
@@ -69,16 +69,13 @@ def write_trials_csv(rows: list[TrialRow], regimes: list[str], path: Path) -> Pa
         writer = csv.writer(handle)
         writer.writerow(columns)
         for r in rows:
+            spread = transfer_spread(r.transfer)
             writer.writerow([r.number, r.state, r.front, r.level, r.label, r.state_dim, r.step_flops, r.score,
                              *[r.err_per_distance.get(g, "") for g in regimes], r.one_step_loss,
-                             r.transfer["value"] if r.transfer else "", spread(r.transfer), r.gate, r.error])  # fmt: skip
+                             r.transfer["value"] if r.transfer else "", "" if spread is None else spread,
+                             r.gate, r.error])  # fmt: skip
     tmp.replace(path)
     return path
-
-
-def spread(transfer: dict[str, Any] | None) -> float | str:
-    """The standard deviation of a level-3 result over its learner seeds ("" for one seed or none)."""
-    return transfer["spread"] if transfer and len(transfer.get("seeds") or ()) > 1 else ""
 
 
 def percent(value: float) -> str:
