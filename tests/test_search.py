@@ -445,16 +445,17 @@ def test_a_killed_worker_loses_nothing_and_its_trial_is_retried(dataset: Path, t
         # just before training, which takes seconds at this budget).
         deadline = time.monotonic() + 180
         training: list[optuna.trial.FrozenTrial] = []
+        storage = None
         while not training and time.monotonic() < deadline and victim.poll() is None:
             time.sleep(0.1)
-            if Path(url.removeprefix("sqlite:///")).is_file():
+            if storage is None and Path(url.removeprefix("sqlite:///")).is_file():
                 # The worker may be creating the tables right now: open as a worker does, with its retries.
                 storage = open_storage(url, spec.search)
-                if "killed" in optuna.get_all_study_names(storage):
-                    running = optuna.load_study(study_name="killed", storage=storage).get_trials(
-                        states=(TrialState.RUNNING,)
-                    )
-                    training = [t for t in running if "train_key" in t.user_attrs]
+            if storage is not None and "killed" in optuna.get_all_study_names(storage):
+                running = optuna.load_study(study_name="killed", storage=storage).get_trials(
+                    states=(TrialState.RUNNING,)
+                )
+                training = [t for t in running if "train_key" in t.user_attrs]
         assert training, "the first worker never started training a trial"
         victim.send_signal(signal.SIGKILL)
     finally:
