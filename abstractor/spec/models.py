@@ -18,9 +18,9 @@ Fraction = Annotated[float, Field(ge=0, le=1)]
 
 
 class StrictModel(BaseModel):
-    """Base of every spec model: unknown keys are errors, no type coercion, immutable."""
+    """Base of every spec model: unknown keys are errors, no type coercion, immutable, finite numbers."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class PluginSection(StrictModel):

@@ -7,13 +7,13 @@ merging bases, profiles and overrides still names the place a user has to edit.
 from __future__ import annotations
 
 import copy
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from abstractor.errors import did_you_mean
+from abstractor.spec.reader import MAX_EXTENDS, ReadProblem, parse, read_text
 
 FieldPath = tuple[str | int, ...]
 
@@ -89,64 +89,27 @@ def display_path(path: Path) -> str:
 
 
 def read_yaml(path: Path) -> SourceTree:
-    """Parse one YAML file, recording the line of every key and list item.
+    """Parse one spec file within the loader's limits, recording the line of every key and list item.
+
+    The limits (regular files only, size, nesting, expanded values, finite numbers) are those of
+    `abstractor.spec.reader`.
 
     Raises:
-        SpecError: unreadable file, YAML syntax error, duplicate key, or a top level that is not a mapping.
+        SpecError: unreadable or irregular file, a limit, YAML syntax error, duplicate key, non-finite
+            number, or a top level that is not a mapping.
     """
     shown = display_path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SpecError(
-            [SpecIssue(Location(shown), (), f"cannot read the spec file ({exc.strerror})")]
-        ) from None
-    except UnicodeDecodeError:
-        raise SpecError([SpecIssue(Location(shown), (), "the spec file is not UTF-8 text")]) from None
-    loader = yaml.SafeLoader(text)
-    try:
-        node = loader.get_single_node()
-        positions: dict[FieldPath, Location] = {}
-        data = {} if node is None else _construct(loader, node, (), positions, shown)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        line = mark.line + 1 if mark is not None else None
-        problem = exc.problem or exc.context or "invalid YAML"
-        raise SpecError([SpecIssue(Location(shown, line), (), f"YAML syntax error: {problem}")]) from None
-    except _DuplicateKey as exc:
-        raise SpecError([SpecIssue(Location(shown, exc.line), exc.path, "duplicate key")]) from None
-    finally:
-        loader.dispose()
+        data, lines = parse(read_text(path), shown)
+    except ReadProblem as exc:
+        raise SpecError([SpecIssue(Location(shown, exc.line), exc.path, exc.message)]) from None
+    positions = {p: Location(file, line) for p, (file, line) in lines.items()}
+    if data is None:
+        data = {}
     if not isinstance(data, dict):
         line = positions[()].line if () in positions else 1
         raise SpecError([SpecIssue(Location(shown, line), (), "a spec must be a YAML mapping of sections")])
     return SourceTree(data, positions, shown)
-
-
-class _DuplicateKey(Exception):
-    def __init__(self, path: FieldPath, line: int) -> None:
-        self.path, self.line = path, line
-
-
-def _construct(
-    loader: yaml.SafeLoader, node: yaml.Node, path: FieldPath, positions: dict[FieldPath, Location], file: str
-) -> Any:
-    positions.setdefault(path, Location(file, node.start_mark.line + 1))
-    if isinstance(node, yaml.MappingNode):
-        out: dict[Any, Any] = {}
-        for key_node, value_node in node.value:
-            key = loader.construct_object(key_node, deep=True)
-            if not isinstance(key, str | int | float | bool):
-                key = str(key)
-            child = (*path, key)
-            if key in out:
-                raise _DuplicateKey(child, key_node.start_mark.line + 1)
-            positions[child] = Location(file, key_node.start_mark.line + 1)
-            out[key] = _construct(loader, value_node, child, positions, file)
-        return out
-    if isinstance(node, yaml.SequenceNode):
-        return [_construct(loader, item, (*path, i), positions, file) for i, item in enumerate(node.value)]
-    return loader.construct_object(node, deep=True)
 
 
 def merge(base: SourceTree, top: dict[str, Any], top_positions: dict[FieldPath, Location]) -> SourceTree:
@@ -172,22 +135,28 @@ def merge(base: SourceTree, top: dict[str, Any], top_positions: dict[FieldPath, 
 def load_tree(path: Path, _stack: tuple[Path, ...] = ()) -> SourceTree:
     """Read `path` and the chain of specs it `extends`, merged base-first.
 
+    Every base passes the same checks as the spec itself; the chain is at most `MAX_EXTENDS` bases.
+
     Raises:
-        SpecError: any file in the chain is malformed, missing, or the chain is cyclic.
+        SpecError: any file in the chain is malformed, missing or refused, or the chain is cyclic or
+            too long.
     """
     resolved = path.resolve()
     tree = read_yaml(path)
     base_ref = tree.data.get("extends")
     if base_ref is None:
         return tree
-    if not isinstance(base_ref, str):
+    if not isinstance(base_ref, str) or not base_ref or "\0" in base_ref:
         raise SpecError([tree.issue(("extends",), "extends must be the path of a spec file")])
     base_path = (path.parent / base_ref).resolve()
     chain = (*_stack, resolved)
     if base_path in chain:
         cycle = " -> ".join(display_path(p) for p in (*chain, base_path))
         raise SpecError([tree.issue(("extends",), f"cyclic extends: {cycle}")])
-    if not base_path.is_file():
+    if len(chain) > MAX_EXTENDS:
+        message = f"the extends chain is longer than the limit of {MAX_EXTENDS} bases"
+        raise SpecError([tree.issue(("extends",), message)])
+    if _missing(base_path):
         raise SpecError([tree.issue(("extends",), f"base spec '{base_ref}' does not exist")])
     base = load_tree(base_path, chain)
     top = {key: value for key, value in tree.data.items() if key != "extends"}
@@ -195,6 +164,17 @@ def load_tree(path: Path, _stack: tuple[Path, ...] = ()) -> SourceTree:
     merged.file = tree.file
     merged.data.pop("extends", None)
     return merged
+
+
+def _missing(path: Path) -> bool:
+    """True when nothing is at `path`; any other problem is left for `read_yaml` to report."""
+    try:
+        os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return True
+    except OSError:
+        return False
+    return False
 
 
 def apply_profile(tree: SourceTree, profile: str) -> SourceTree:
@@ -232,11 +212,8 @@ def apply_override(tree: SourceTree, override: str) -> SourceTree:
     key, sep, raw = override.partition("=")
     if not sep or not key.strip():
         raise SpecError([SpecIssue(location, (), "an override must look like dotted.key=value")])
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
     parts: list[str | int] = [int(p) if p.lstrip("-").isdigit() else p for p in key.strip().split(".")]
+    value = _override_value(raw, location, tuple(parts))
     data = copy.deepcopy(tree.data)
     target: Any = data
     for i, part in enumerate(parts):
@@ -257,3 +234,20 @@ def apply_override(tree: SourceTree, override: str) -> SourceTree:
     positions = {p: loc for p, loc in tree.positions.items() if p[: len(full)] != full}
     positions[full] = location
     return SourceTree(data, positions, tree.file)
+
+
+def _override_value(raw: str, location: Location, path: FieldPath) -> Any:
+    """An override's value parsed as YAML within the loader's limits; text that is not YAML stays text.
+
+    Raises:
+        SpecError: the value breaks a limit or is a non-finite number.
+    """
+    if not raw.strip():
+        return ""
+    try:
+        value, _ = parse(raw, location.source, path)
+    except ReadProblem as exc:
+        if exc.syntax:
+            return raw
+        raise SpecError([SpecIssue(location, exc.path or path, exc.message)]) from None
+    return value
