@@ -335,9 +335,11 @@ def test_episode_summaries_count_successes_contacts_and_limits() -> None:
     assert s["final_distance"] == pytest.approx(0.03) and s["closest_distance"] == pytest.approx(0.03)
     assert s["time_to_success_s"] == pytest.approx(2 * DT) and s["limit_violations"] == 0
     assert s["goal"] == [1.0, 2.0, 3.0] and np.array(s["path"]).shape == (4, 3)
-    far = {**trace, "distance": np.array([0.5, 0.3, 0.2, 0.1]), "contacts": np.zeros(4)}
+    # Closest before the end: the closest and the final distance differ.
+    far = {**trace, "distance": np.array([0.5, 0.08, 0.2, 0.1]), "contacts": np.zeros(4)}
     s = task.summarize_episode(0, far, "ended: contact: elbow_box-hull")
     assert not s["success"] and s["time_to_success_s"] is None and s["contact_steps"] == 1
+    assert s["closest_distance"] == pytest.approx(0.08) and s["final_distance"] == pytest.approx(0.1)
     no_signal = {k: v for k, v in far.items() if k != "contacts"}
     s = task.summarize_episode(0, {**no_signal, "limit": np.array([0.0, 1.0, 1.0, 0.0])}, "completed")
     assert s["contact_steps"] == 0 and s["limit_violations"] == 2

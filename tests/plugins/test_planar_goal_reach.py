@@ -116,21 +116,29 @@ def test_evaluation_goals_are_fixed_by_the_seed() -> None:
 
 def test_pursuit_reaches_every_goal_and_the_bonus_is_paid() -> None:
     task = make_task(num_envs=6, evaluation=True)
-    env = TaskEnv(task, KinematicProvider(6), auto_reset=False)
+    provider = KinematicProvider(6)
+    env = TaskEnv(task, provider, auto_reset=False)
+    goal = task.goal.clone()  # one goal per env, drawn at the reset
     obs = env.obs
     returns = torch.zeros(6)
     arrived = torch.zeros(6, dtype=torch.bool)
+    inside_before = torch.zeros(6, dtype=torch.bool)
     at_arrival = torch.full((6,), math.inf, dtype=torch.float64)
     for _ in range(200):
         obs, reward, _, _, extras = env.step(pursuit(task, obs))
         returns += reward * ~arrived
+        # The distance from the simulated pose to the goal, computed here, not read from the task.
+        own = torch.hypot(*(provider.derived["pose"][:, :2] - goal).T)
         now = (extras["metrics"]["arrived"] > 0) & ~arrived
-        at_arrival[now] = extras["metrics"]["distance"][now].double()
+        inside_before |= (own < 0.75) & ~now & ~arrived
+        at_arrival[now] = own[now]
         arrived |= now
         if arrived.all():
             break
     assert arrived.all(), task.distance
-    assert (at_arrival < 0.75).all()
+    # Arrival is declared at the first step the vehicle is within the 0.75 m radius, not before or after.
+    assert (at_arrival < 0.75).all(), at_arrival
+    assert not inside_before.any(), "an env was within the radius before its arrival was declared"
     # Progress (≈10 per metre over 8-12 m) and the bonus dominate the time and heading penalties.
     assert (returns > 50 + 10 * 6).all(), returns
 

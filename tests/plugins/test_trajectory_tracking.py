@@ -252,11 +252,23 @@ def test_terminates_on_position_error_threshold() -> None:
 
 
 def test_evaluation_mode_is_deterministic() -> None:
+    """Two passes (the second after the auto-reset) give identical observations and rewards."""
     env, task, _ = make_env(num_envs=6, evaluation=True)
+    passes = []
     for _ in range(2):
         assert task.segment.tolist() == list(range(6))
+        observations, rewards = [env.obs.clone()], []
         for step in range(STEPS):
-            env.step(replay_raw(task, step))
+            obs, reward, *_ = env.step(replay_raw(task, step) + 0.3)  # off the reference: errors grow
+            observations.append(obs.clone())
+            rewards.append(reward.clone())
+        passes.append((torch.stack(observations), torch.stack(rewards)))
+    (obs_1, reward_1), (obs_2, reward_2) = passes
+    torch.testing.assert_close(obs_2, obs_1, atol=0, rtol=0)
+    torch.testing.assert_close(reward_2, reward_1, atol=0, rtol=0)
+    assert torch.isfinite(obs_1).all() and torch.isfinite(reward_1).all()
+    # The passes are not trivially equal: observations move and the rewards differ along a pass.
+    assert not torch.equal(obs_1[1], obs_1[STEPS // 2]) and reward_1.std() > 0
 
 
 def test_unknown_channels_are_usage_errors() -> None:
