@@ -22,6 +22,7 @@ import torch
 
 from abstractor.contracts.model import DynamicsModel
 from abstractor.data import collect
+from abstractor.data.metadata import collection_key
 from abstractor.data.reader import Dataset, open_dataset
 from abstractor.dynamics.checkpoint import (
     CheckpointMeta,
@@ -42,11 +43,23 @@ from abstractor.dynamics.evaluate import (
 from abstractor.dynamics.projection import Normalization, Projection, channel_weights, compute_normalization
 from abstractor.dynamics.sampler import EpisodeCache, WindowSampler
 from abstractor.errors import UsageError
-from abstractor.runs import COLLECTION_EXCLUDED, COLLECTION_SECTIONS, run_dir, stage_key
+from abstractor.runs import run_dir, stage_key
 from abstractor.spec import AbstractionSpec
 
-TRAIN_SECTIONS = (*COLLECTION_SECTIONS, "state", "action", "context", "regimes.*.context", "derived",
-                  "model", "training", "selection")  # fmt: skip
+TRAIN_SECTIONS = (
+    "state",
+    "action",
+    "context",
+    "regimes.*.context",
+    "derived",
+    "model",
+    "training",
+    "selection",
+)
+"""What the NRD reads of the spec beyond its dataset (whose key `train_key` chains in)."""
+
+TRAIN_EXCLUDED = ("derived.*.truth",)
+"""Inside `TRAIN_SECTIONS` but read by transfer only."""
 
 
 def perturb_states(
@@ -69,7 +82,8 @@ def perturb_states(
 
 
 def train_key(spec: AbstractionSpec) -> str:
-    return stage_key(spec, TRAIN_SECTIONS, exclude=COLLECTION_EXCLUDED)
+    """The NRD's key: its own spec sections and the key of the dataset it is trained on."""
+    return stage_key(spec, TRAIN_SECTIONS, exclude=TRAIN_EXCLUDED, extra={"upstream": collection_key(spec)})
 
 
 def train_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
