@@ -1,5 +1,5 @@
-"""`abstractor run`: collect → train → select → learn → transfer → report, each stage cached by the
-hash of the spec sections it depends on, each resumable."""
+"""`abstractor run`: collect → train → select → learn → transfer → report, each stage cached by its
+key (the spec sections it reads and the keys of the stages it reads), each resumable."""
 
 from __future__ import annotations
 
@@ -12,14 +12,50 @@ from typing import Any
 
 import numpy as np
 
-from abstractor.data import collect
-from abstractor.dynamics.train import selected_checkpoint, train
+from abstractor.data import collect, dataset_path
+from abstractor.dynamics.train import selected_checkpoint, train, train_dir
 from abstractor.env.build import build_backend
-from abstractor.env.learn import learn
-from abstractor.env.transfer import transfer
+from abstractor.env.learn import learn, learn_dir
+from abstractor.env.transfer import transfer, transfer_dir, transfer_key
+from abstractor.errors import UsageError
 from abstractor.registry import validate_params
 from abstractor.report.html import learning_curve, table_html, write_report
+from abstractor.runs import run_dir
 from abstractor.spec import AbstractionSpec
+
+STAGES = ("collect", "train", "learn", "transfer", "report")
+"""The stages of `run`, in order; `--redo` takes one of them."""
+
+
+def report_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
+    """``<runs>/<name>/report-<key>``, keyed like the transfer it reports."""
+    return run_dir(spec, runs_dir) / f"report-{transfer_key(spec)}"
+
+
+def stage_dirs(spec: AbstractionSpec, runs_dir: str | Path) -> dict[str, Path]:
+    """The directory of each of `STAGES` under this spec's keys."""
+    return {
+        "collect": dataset_path(spec, runs_dir).parent,
+        "train": train_dir(spec, runs_dir),
+        "learn": learn_dir(spec, runs_dir),
+        "transfer": transfer_dir(spec, runs_dir),
+        "report": report_dir(spec, runs_dir),
+    }
+
+
+def redo(spec: AbstractionSpec, runs_dir: str | Path, stage: str, say: Callable[[str], None] = print) -> None:
+    """Delete `stage`'s directory and those of the stages after it, under this spec's keys only.
+
+    Raises:
+        UsageError: `stage` is not one of `STAGES`.
+    """
+    if stage not in STAGES:
+        raise UsageError(f"--redo: unknown stage '{stage}'; the stages are {', '.join(STAGES)}")
+    dirs = stage_dirs(spec, runs_dir)
+    for name in STAGES[STAGES.index(stage) :]:
+        if dirs[name].exists():
+            say(f"redo {name}: removing {dirs[name]}")
+            shutil.rmtree(dirs[name])
 
 
 def backend_steps_per_second(spec: AbstractionSpec, seconds: float = 1.0) -> dict[str, float]:
@@ -45,9 +81,21 @@ def backend_steps_per_second(spec: AbstractionSpec, seconds: float = 1.0) -> dic
 
 
 def run(
-    spec: AbstractionSpec, runs_dir: str | Path = "runs", say: Callable[[str], None] = print
+    spec: AbstractionSpec,
+    runs_dir: str | Path = "runs",
+    say: Callable[[str], None] = print,
+    redo_from: str | None = None,
 ) -> tuple[Path, dict[str, float]]:
-    """The whole pipeline; returns the report path and the wall time of each stage (s)."""
+    """The whole pipeline; returns the report path and the wall time of each stage (s).
+
+    Args:
+        spec: The resolved spec.
+        runs_dir: Root of the run directories.
+        say: Where progress lines go.
+        redo_from: A stage of `STAGES` to redo, with every stage after it (see `redo`).
+    """
+    if redo_from is not None:
+        redo(spec, runs_dir, redo_from, say)
     times: dict[str, float] = {}
 
     def stage(name: str, work: Callable[[], Any]) -> Any:
@@ -108,7 +156,7 @@ def selection_text(selection: dict[str, Any], checkpoint: str) -> str:
 
 def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy: Path, transfer_json: Path,
                  times: dict[str, float]) -> Path:  # fmt: skip
-    out = Path(runs_dir) / spec.name / f"report-{policy.name.removeprefix('policy-')}"
+    out = Path(runs_dir) / spec.name / f"report-{transfer_json.parent.name.removeprefix('transfer-')}"
     out.mkdir(parents=True, exist_ok=True)
     data = json.loads(transfer_json.read_text())
     sections: list[tuple[str, str, list[Path]]] = []
@@ -123,7 +171,7 @@ def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy:
     curve = learning_curve(policy / "learner", out)
     sections.append(("Policy learning (PPO in the frozen NRD)", "", [curve] if curve else []))
     sections += transfer_sections(spec, data, out)
-    frames = sorted((policy / "frames").glob("*.png"))
+    frames = sorted((transfer_json.parent / "frames").glob("*.png"))
     if frames:
         (out / "frames").mkdir(exist_ok=True)
         copies = [Path(shutil.copy(frame, out / "frames" / frame.name)) for frame in frames]

@@ -11,6 +11,7 @@ do not reach `examples/`, so the example's tests run here, inside that environme
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -113,7 +114,7 @@ def test_smoke_run_end_to_end(venv: tuple[Path, Path], tmp_path: Path) -> None:
     result = _run(python, "-m", "abstractor", "run", str(spec), "-p", "smoke", "--runs-dir", str(runs))
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-4000:]
     assert "closed-loop transfer, goals" in result.stdout and "closed-loop transfer, hold" in result.stdout
-    (transfer_json,) = runs.glob("reacher/policy-*/transfer.json")
+    (transfer_json,) = runs.glob("reacher/transfer-*/transfer.json")
     transfer = json.loads(transfer_json.read_text())
     assert set(transfer["batteries"]) == {"goals", "hold"}
     for name, steps in (("goals", 20), ("hold", 40)):
@@ -124,7 +125,10 @@ def test_smoke_run_end_to_end(venv: tuple[Path, Path], tmp_path: Path) -> None:
         for episode in battery["episodes"]:
             assert episode["status"] in ("completed", "terminated"), episode["status"]
             assert len(episode["path"]) == episode["steps"] + 1 <= steps + 1
-            assert 0 <= episode["closest_distance"] <= episode["final_distance"] + 1e-9
+            # The distances from the recorded tip path to the goal, computed here.
+            own = [math.dist(tip, episode["goal"]) for tip in episode["path"]]
+            assert episode["final_distance"] == pytest.approx(own[-1], abs=1e-5)
+            assert episode["closest_distance"] == pytest.approx(min(own[1:] or own), abs=1e-5)
     (report,) = runs.glob("reacher/report-*/report.html")
     page = report.read_text()
     assert "goals_reacher_paths.png" in page and "hold_reacher_paths.png" in page

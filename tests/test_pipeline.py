@@ -18,6 +18,7 @@ from abstractor.env.build import build_backend, build_task, derived_plugins
 from abstractor.env.learn import history_length, learn_dir, reference_length
 from abstractor.env.references import record_references
 from abstractor.env.task_env import GymVectorEnv, TaskEnv
+from abstractor.env.transfer import transfer_dir
 from abstractor.spec import load_spec
 from tests.conftest import ROOT
 
@@ -38,9 +39,9 @@ def test_run_writes_every_stage_and_the_report(smoke_run: tuple[Path, str]) -> N
     for stage in ("collect", "train + select", "learn", "transfer", "report", "total"):
         assert stage in output
     policy = learn_dir(spec, runs)
-    for name in ("policy.pt", "policy.onnx", "throughput.json", "transfer.json"):
+    for name in ("policy.pt", "policy.onnx", "throughput.json"):
         assert (policy / name).is_file(), name
-    transfer = json.loads((policy / "transfer.json").read_text())
+    transfer = json.loads((transfer_dir(spec, runs) / "transfer.json").read_text())
     assert set(transfer["summary"]) == {"flat", "soft", "bumpy"}
     assert all(s["references"] == 2 for s in transfer["summary"].values())
     assert all(np.isfinite(r["xy_rmse"]) for r in transfer["references"])
@@ -50,15 +51,27 @@ def test_run_writes_every_stage_and_the_report(smoke_run: tuple[Path, str]) -> N
     assert "Rendered frames of transfer rollouts" in page and list(report.parent.glob("frames/*.png"))
 
 
-def test_run_again_reuses_every_stage(smoke_run: tuple[Path, str]) -> None:
+def test_run_again_reuses_every_stage_and_redo_reruns_from_the_stage(smoke_run: tuple[Path, str]) -> None:
     runs, _ = smoke_run
+    spec = load_spec(SPEC, "smoke")
+    done, result_json = learn_dir(spec, runs) / "done.json", transfer_dir(spec, runs) / "transfer.json"
+    written = {path: path.stat().st_mtime_ns for path in (done, result_json)}
     result = CliRunner().invoke(app, ["run", str(SPEC), "-p", "smoke", "--runs-dir", str(runs)])
     assert result.exit_code == 0, result.output
+    assert {path: path.stat().st_mtime_ns for path in written} == written  # transfer reused too
+    assert "PPO iteration" not in result.output and "removing" not in result.output
+    result = CliRunner().invoke(
+        app, ["run", str(SPEC), "-p", "smoke", "--runs-dir", str(runs), "--redo", "transfer"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "redo transfer: removing" in result.output and transfer_dir(spec, runs).name in result.output
+    assert done.stat().st_mtime_ns == written[done] and result_json.stat().st_mtime_ns != written[result_json]
+    assert "closed-loop transfer" in result.output
     # Changing only the transfer section does not retrain the NRD or the policy.
-    spec = load_spec(SPEC, "smoke")
     changed = load_spec(SPEC, "smoke", ["transfer.references_per_regime=1"])
     assert train_dir(spec, runs) == train_dir(changed, runs)
     assert learn_dir(spec, runs) == learn_dir(changed, runs)
+    assert transfer_dir(spec, runs) != transfer_dir(changed, runs)
     assert train_dir(spec, runs) != train_dir(load_spec(SPEC, "smoke", ["training.seed=5"]), runs)
 
 

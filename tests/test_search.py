@@ -28,9 +28,10 @@ from abstractor.cli.main import app
 from abstractor.data import collect, collection_key
 from abstractor.dynamics.train import train_key
 from abstractor.env.learn import learn_dir
+from abstractor.env.transfer import transfer_dir
 from abstractor.errors import UsageError
 from abstractor.search import SearchSpace, SpecSource, search_dir
-from abstractor.search.hierarchy import seeded, transfer_key, transfer_value
+from abstractor.search.hierarchy import seeded, transfer_value
 from abstractor.search.run import search_key
 from abstractor.search.space import compile_candidate
 from abstractor.search.study import counted, is_surplus, open_storage, requeue
@@ -300,7 +301,7 @@ def test_level3_learns_one_policy_per_learner_seed_and_ranks_their_mean(
     for offset, measured in enumerate(seeds):
         policy = learn_dir(seeded(base, offset), runs)
         assert measured["policy_dir"] == str(policy)  # seed offset 0 is the spec's own policy
-        data = json.loads((policy / f"transfer-{transfer_key(base)}.json").read_text())
+        data = json.loads((transfer_dir(seeded(base, offset), runs) / "transfer.json").read_text())
         assert measured["value"] == transfer_value(data, metric)[0]
     values = [s["value"] for s in seeds]
     assert level3["value"] == pytest.approx(sum(values) / 2)

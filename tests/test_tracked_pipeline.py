@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from abstractor.cli.main import app
-from abstractor.env.learn import learn_dir
+from abstractor.env.transfer import transfer_dir
 from abstractor.spec import load_spec
 from tests.conftest import ROOT
 
@@ -28,16 +28,16 @@ def test_tracked_vehicle_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
     output = run_smoke("tracked_vehicle.yaml", str(tmp_path))
     assert "closed-loop transfer, goals" in output and "closed-loop transfer, figure8" in output
     spec = load_spec(ROOT / "specs" / "tracked_vehicle.yaml", "smoke")
-    transfer = json.loads((learn_dir(spec, tmp_path) / "transfer.json").read_text())
+    transfer = json.loads((transfer_dir(spec, tmp_path) / "transfer.json").read_text())
     goals, figure8 = transfer["batteries"]["goals"], transfer["batteries"]["figure8"]
     assert len(goals["episodes"]) == 2 and goals["summary"]["flat"]["goals"] == 2
     assert len(figure8["episodes"]) == 1
     for episode in goals["episodes"]:
-        # Closest approach: the minimum over the trace, read from the simulator's pose.
-        assert (
-            np.isfinite(episode["closest_approach"])
-            and episode["closest_approach"] <= episode["final_distance"]
-        )
+        # Closest approach and final distance: from the simulator's recorded path to the goal, computed here.
+        (goal,) = episode["goals"]
+        own = np.hypot(*(np.array(episode["path"]) - goal).T)
+        assert episode["closest_approach"] == pytest.approx(own.min(), abs=1e-3)
+        assert episode["final_distance"] == pytest.approx(own[-1], abs=1e-3)
         assert len(episode["path"]) == episode["steps"] + 1
     page = next(tmp_path.glob("tracked_vehicle/report-*/report.html")).read_text()
     assert "transfer_goals_paths.png" in page and "transfer_figure8_paths.png" in page
@@ -58,7 +58,7 @@ def test_arm_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
     output = run_smoke("arm.yaml", str(tmp_path))
     assert "closed-loop transfer" in output
     spec = load_spec(ROOT / "specs" / "arm.yaml", "smoke")
-    transfer = json.loads((learn_dir(spec, tmp_path) / "transfer.json").read_text())
+    transfer = json.loads((transfer_dir(spec, tmp_path) / "transfer.json").read_text())
     battery = next(iter(transfer["batteries"].values()))
     assert len(battery["episodes"]) == 3
     row = battery["summary"]["reach"]

@@ -66,15 +66,27 @@ def _cell(value: object) -> str:
     return str(value)
 
 
+RedoOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--redo",
+        metavar="STAGE",
+        help="Redo this stage (collect, train, learn, transfer or report) and every stage after it, "
+        "for this spec's keys only.",
+    ),
+]
+
+
 @handles_errors
 def run_command(spec: SpecPath, profile: ProfileOpt = None, override: OverrideOpt = None,
-                runs_dir: RunsOpt = Path("runs")) -> None:  # fmt: skip
+                runs_dir: RunsOpt = Path("runs"), redo: RedoOpt = None) -> None:  # fmt: skip
     """collect → train → select → learn → transfer → report, each stage cached and resumable."""
-    from abstractor.env.learn import learn_dir
+    from abstractor.env.transfer import transfer_dir
     from abstractor.pipeline import run
 
     resolved = load_spec(spec, profile, override or [])
-    report, times = run(resolved, runs_dir, say=lambda text: console.print(text, highlight=False))
+    say = lambda text: console.print(text, highlight=False)  # noqa: E731
+    report, times = run(resolved, runs_dir, say=say, redo_from=redo)
     table = Table(title="stages")
     table.add_column("stage")
     table.add_column("wall time", justify="right")
@@ -82,5 +94,5 @@ def run_command(spec: SpecPath, profile: ProfileOpt = None, override: OverrideOp
         table.add_row(name, f"{seconds:.1f} s")
     table.add_row("total", f"{sum(times.values()):.1f} s")
     console.print(table)
-    print_transfer(learn_dir(resolved, runs_dir) / "transfer.json")
+    print_transfer(transfer_dir(resolved, runs_dir) / "transfer.json")
     console.print(f"report: {report}", highlight=False)

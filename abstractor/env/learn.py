@@ -21,12 +21,12 @@ from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.projection import Normalization
 from abstractor.dynamics.streaming import Mode
 from abstractor.dynamics.train import (
-    TRAIN_SECTIONS,
     Prepared,
     prepare,
     selected_checkpoint,
     train,
     train_dir,
+    train_key,
 )
 from abstractor.env.build import build_shield, build_task, derived_plugins
 from abstractor.env.nrd_provider import NRDProvider
@@ -34,14 +34,16 @@ from abstractor.env.references import Segment, segments_from_dataset
 from abstractor.env.task_env import RslRlVecEnv, TaskEnv
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
-from abstractor.runs import COLLECTION_EXCLUDED, run_dir, stage_key
+from abstractor.runs import run_dir, stage_key
 from abstractor.spec import AbstractionSpec
 
-LEARN_SECTIONS = (*TRAIN_SECTIONS, "task", "learner", "shield")
+LEARN_SECTIONS = ("task", "learner", "shield")
+"""What the policy reads of the spec beyond its NRD (whose key `learn_key` chains in)."""
 
 
 def learn_key(spec: AbstractionSpec) -> str:
-    return stage_key(spec, LEARN_SECTIONS, exclude=(*COLLECTION_EXCLUDED, "derived.*.truth"))
+    """The policy's key: its own spec sections and the key of the NRD it learns in."""
+    return stage_key(spec, LEARN_SECTIONS, extra={"upstream": train_key(spec)})
 
 
 def learn_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:

@@ -8,26 +8,58 @@ replayed to fill the history, then the policy drives until the task truncates or
 episode, the simulator ends it (its own contact or limit checks) or it fails. What an episode and a
 battery show is the task's to say (`Task.summarize_episode`, `Task.summarize_battery`): tracking
 errors for a tracking task, success and closest approach for a goal task.
+
+Writes ``<runs>/<name>/transfer-<key>/``: ``transfer.json`` and ``frames/`` (rendered frames). The
+directory appears complete or not at all (written under a temporary name, then renamed), and a
+complete one is reused.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import shutil
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from abstractor.data.metadata import collection_key
 from abstractor.dynamics.checkpoint import read_meta
 from abstractor.dynamics.train import selected_checkpoint, train_dir
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
-from abstractor.env.learn import history_length, learn, learn_dir, reference_length
+from abstractor.env.learn import history_length, learn, learn_dir, learn_key, reference_length
 from abstractor.env.references import Segment, record_references
 from abstractor.env.task_env import TaskEnv
 from abstractor.errors import UsageError
+from abstractor.runs import run_dir, stage_key
 from abstractor.spec import AbstractionSpec
+
+TRANSFER_SECTIONS = ("transfer", "derived", "backend", "regimes")
+"""What transfer reads of the spec beyond its policy: every regime (held-out ones too) and the
+derived truths it reads from the simulator."""
+
+
+def transfer_key(spec: AbstractionSpec, policy_dir: Path | None = None) -> str:
+    """The transfer's key: its spec sections, the policy's key and the dataset's (the backend's identity).
+
+    Args:
+        spec: The resolved spec.
+        policy_dir: A policy directory other than the spec's own; its `policy.pt`'s content is keyed.
+    """
+    if policy_dir is None:
+        policy = learn_key(spec)
+    else:
+        policy = hashlib.sha256((Path(policy_dir) / "policy.pt").read_bytes()).hexdigest()
+    return stage_key(spec, TRANSFER_SECTIONS, extra={"upstream": policy, "backend": collection_key(spec)})
+
+
+def transfer_dir(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path | None = None) -> Path:
+    """``<runs>/<name>/transfer-<key>``; its ``transfer.json`` exists once the transfer is complete."""
+    return run_dir(spec, runs_dir) / f"transfer-{transfer_key(spec, policy_dir)}"
 
 
 def load_policy(policy_dir: Path) -> Any:
@@ -43,16 +75,42 @@ def load_policy(policy_dir: Path) -> Any:
 
 
 def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: Path | None = None) -> Path:
-    """Evaluate the spec's policy in the backend; writes ``transfer.json`` in the policy directory.
+    """Evaluate the spec's policy in the backend, or reuse the finished transfer of the same key.
 
     Each of the task's batteries (`Task.batteries`) runs one episode per env on fresh rest-start
     recordings; `transfer.json` holds, per battery, every episode's summary and the battery's summary
     table (`Task.summarize_episode`, `Task.summarize_battery`); its top-level "references" and
     "summary" repeat the first battery.
+
+    Returns:
+        The ``transfer.json`` in `transfer_dir`.
     """
-    policy_dir = policy_dir or learn_dir(spec, runs_dir)
-    if not (policy_dir / "policy.pt").is_file():
-        learn(spec, runs_dir)
+    if policy_dir is None:
+        policy_dir = learn_dir(spec, runs_dir)
+        if not (policy_dir / "policy.pt").is_file():
+            learn(spec, runs_dir)
+    load_policy(policy_dir)  # fails with a sentence when there is none
+    own = Path(policy_dir).resolve() == learn_dir(spec, runs_dir).resolve()
+    out = transfer_dir(spec, runs_dir, None if own else policy_dir)
+    if (out / "transfer.json").is_file():
+        return out / "transfer.json"
+    tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        _transfer(spec, runs_dir, policy_dir, tmp)
+        try:
+            tmp.rename(out)
+        except OSError:  # another process finished the same transfer first
+            if not (out / "transfer.json").is_file():
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out / "transfer.json"
+
+
+def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out_dir: Path) -> None:
+    """The transfer of `policy_dir`, written into `out_dir` (``transfer.json``, ``frames/``)."""
     nrd = train_dir(spec, runs_dir)
     meta = read_meta(selected_checkpoint(nrd))
     projection = meta.projection
@@ -79,7 +137,7 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
         provider = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), len(segments))
         task = build_task(spec, provider.layout, segments, len(segments), {**evaluation, **battery.overrides})
         env = TaskEnv(task, provider, build_shield(spec), auto_reset=False)
-        episodes = run_battery(env, policy, segments, policy_dir / "frames" if k == 0 else None)
+        episodes = run_battery(env, policy, segments, out_dir / "frames" if k == 0 else None)
         provider.close()
         out["batteries"][battery.name] = {
             "episodes": episodes,
@@ -87,11 +145,7 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
         }
     first = next(iter(out["batteries"].values()))
     out["references"], out["summary"] = first["episodes"], first["summary"]
-    path = policy_dir / "transfer.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(out, indent=2))
-    tmp.replace(path)
-    return path
+    (out_dir / "transfer.json").write_text(json.dumps(out, indent=2))
 
 
 @torch.no_grad()

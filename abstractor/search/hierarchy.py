@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,7 +25,6 @@ import torch
 
 from abstractor import registry
 from abstractor.errors import UsageError
-from abstractor.runs import stage_key
 from abstractor.spec import AbstractionSpec
 from abstractor.spec.models import TransferMetric
 
@@ -86,11 +84,6 @@ def step_cost(spec: AbstractionSpec, checkpoint: Path) -> tuple[float, int]:
         streamer.reset(torch.arange(1), torch.zeros(1, model.context_length, model.token_dim))
         flops = step_flops(streamer, torch.zeros(1, model.token_dim))
     return float(flops), sum(p.numel() for p in model.parameters())
-
-
-def transfer_key(spec: AbstractionSpec) -> str:
-    """What a transfer result depends on beyond the policy: the transfer section and the derived truths."""
-    return stage_key(spec, ("transfer", "derived", "backend", "regimes"))
 
 
 def seeded(spec: AbstractionSpec, offset: int) -> AbstractionSpec:
@@ -153,10 +146,10 @@ def level3(
 def _level3_once(spec: AbstractionSpec, runs_dir: Path, metric: TransferMetric, say: Say) -> dict[str, Any]:
     """One policy of `spec` learned and transferred, or read back from its cached transfer."""
     from abstractor.env.learn import learn, learn_dir
-    from abstractor.env.transfer import transfer
+    from abstractor.env.transfer import transfer, transfer_dir
 
     policy = learn_dir(spec, runs_dir)
-    cached = policy / f"transfer-{transfer_key(spec)}.json"
+    cached = transfer_dir(spec, runs_dir) / "transfer.json"
     reused = cached.is_file()
     log = policy / "level3.log"
     if not reused:
@@ -165,10 +158,7 @@ def _level3_once(spec: AbstractionSpec, runs_dir: Path, metric: TransferMetric, 
         # `say` keeps reporting progress on the caller's console.
         with log.open("a") as handle, contextlib.redirect_stdout(handle), contextlib.redirect_stderr(handle):
             learn(spec, runs_dir, say)
-            path = transfer(spec, runs_dir)
-        tmp = cached.with_suffix(".json.tmp")
-        shutil.copyfile(path, tmp)
-        tmp.replace(cached)
+            cached = transfer(spec, runs_dir)
     value, rows, battery = transfer_value(json.loads(cached.read_text()), metric)
     return {"reused": reused, "battery": battery, "value": value, "rows": rows, "policy_dir": str(policy),
             "log": str(log)}  # fmt: skip
