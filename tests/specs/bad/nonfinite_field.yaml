@@ -1,0 +1,3 @@
+# expect: sample_dt | '.nan' is not a finite number
+extends: ../good/toy.yaml
+sample_dt: .nan  # <--
