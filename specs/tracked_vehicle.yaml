@@ -92,7 +92,7 @@ profiles:
       episodes: {flat: 6}
     model: {params: {n_layer: 1, n_head: 2, n_embd: 16, context: 8, window: 4}}
     training: {epochs: 2, batches_per_epoch: 5, warmup_steps: 2, batch_size: 8}
-    selection: {horizons_s: [1.0], episodes_per_regime: 1}
+    selection: {horizons_s: [1.0], episodes_per_regime: 1, min_distance_m: 0.05}  # scored over its 1 s
     task: {params: {max_steps: 20, distance: [3.0, 5.0], max_start_speed: 5.0}}
     learner:
       num_envs: 8

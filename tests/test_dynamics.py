@@ -467,8 +467,23 @@ def test_selection_is_the_argmin_of_the_rollout_score(tmp_path: Path) -> None:
     assert (selection["best_one_step_epoch"], selection["best_one_step_val_loss"]) == (2, 0.3)
     assert math.isnan(selection["best_one_step_score"])
     assert selected_checkpoint(tmp_path) == tmp_path / "epoch-0001.safetensors"
-    _select(tmp_path, [epoch(0, math.nan, 1.0), epoch(1, math.inf, 0.5)])  # nothing scored: the first
-    assert json.loads((tmp_path / "selection.json").read_text())["selected_epoch"] == 0
+    (tmp_path / "selection.json").unlink()
+    with pytest.raises(UsageError, match="none of the 2 epochs has a finite rollout score S"):
+        _select(tmp_path, [epoch(0, math.nan, 1.0), epoch(1, math.inf, 0.5)])  # nothing to learn in
+    assert not (tmp_path / "selection.json").exists()
+
+
+def test_training_with_no_finite_score_in_any_epoch_stops_with_a_sentence(trained: Trained) -> None:
+    # A real cause: no validation path is long enough to be scored, so every epoch's S is NaN.
+    _, runs, _ = trained
+    code, output = invoke(
+        "train", str(TOY_NRD), "--runs-dir", str(runs), "-o", "selection.min_distance_m=1000.0"
+    )
+    assert code == 2, output
+    last = output.strip().splitlines()[-1]
+    assert last.startswith("error: NRD selection: none of the 3 epochs has a finite rollout score S")
+    assert "selection.min_distance_m" in last and "Traceback" not in output
+    assert not (train_dir(toy_nrd("selection.min_distance_m=1000.0"), runs) / "selection.json").exists()
 
 
 def test_printed_epochs_count_from_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -310,9 +310,27 @@ def _checkpoint(out: Path, model: DynamicsModel, optimizer: torch.optim.Optimize
 
 
 def _select(out: Path, history: list[dict[str, Any]]) -> None:
+    """Write ``selection.json``: the epoch of the lowest finite rollout score S, and of the lowest loss.
+
+    Raises:
+        UsageError: no epoch has a finite S, so no checkpoint is fit to learn a policy in.
+    """
+
     def finite(v: float) -> float:
         return v if math.isfinite(v) else math.inf
 
+    if not any(math.isfinite(h["score"]) for h in history):
+        last = history[-1]
+        why = (
+            "no validation episode was scored (each recorded path is shorter than selection.min_distance_m "
+            "within the first horizon)"
+            if math.isnan(last["score"])
+            else "the predicted paths barely move (train longer or raise training.lr)"
+        )
+        raise UsageError(
+            f"NRD selection: none of the {len(history)} epochs has a finite rollout score S, {why}; "
+            f"see barely_moving and err_per_distance in {out / 'metrics.jsonl'}"
+        )
     best_rollout = min(history, key=lambda h: finite(h["score"]))
     best_one_step = min(history, key=lambda h: finite(h["val_loss"]))
     (out / "selection.json").write_text(json.dumps({
