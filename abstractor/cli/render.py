@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 from typing import Annotated
 
@@ -13,39 +12,13 @@ import typer
 from abstractor import registry as reg
 from abstractor.cli.common import console, handles_errors
 from abstractor.cli.spec import OverrideOpt, ProfileOpt, SpecPath
+from abstractor.env.rendering import render_error
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
 from abstractor.spec import load_spec
 
 FRAME = (960, 640)
 """Width and height of the frames `abstractor render` asks `Simulation.render` for."""
-
-# Words of the errors MuJoCo and PyOpenGL raise when no GL context can be made (EGL, OSMesa, GLFW).
-_GL_CONTEXT = re.compile(
-    r"\b(gl|egl\w*|glad\w*|glfw\w*|glx|osmesa|opengl|pyopengl|mujoco_gl|display)\b", re.I
-)
-# MuJoCo's Renderer refuses a frame larger than the model's offscreen buffer (`<global offwidth>`).
-_FRAMEBUFFER = re.compile(r"offwidth|offheight|framebuffer (width|height)", re.I)
-
-
-def render_error(exc: BaseException, width: int, height: int) -> UsageError:
-    """The error for a failed `Simulation.render(width, height)`, with a hint only where one applies.
-
-    An offscreen framebuffer smaller than the frame (MuJoCo's default is 640 x 480) asks for a larger
-    one in the model; a GL context that cannot be made asks for MUJOCO_GL; anything else has no hint.
-    """
-    message = " ".join(str(exc).split()) or type(exc).__name__
-    if _FRAMEBUFFER.search(message):
-        hint = (
-            f"; the frame is {width} x {height}: give the model a larger offscreen buffer, "
-            f'<visual><global offwidth="{width}" offheight="{height}"/></visual> in its MJCF '
-            "(or model.vis.global_.offwidth / offheight before the Renderer is made)"
-        )
-    elif _GL_CONTEXT.search(message):
-        hint = "; headless rendering needs MUJOCO_GL=egl or osmesa"
-    else:
-        hint = ""
-    return UsageError(f"rendering failed ({message}){hint}")
 
 
 @handles_errors

@@ -20,12 +20,14 @@ import hashlib
 import json
 import os
 import shutil
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from abstractor.contracts.backend import Simulation
 from abstractor.data.metadata import collection_key
 from abstractor.dynamics.checkpoint import read_meta
 from abstractor.dynamics.train import selected_checkpoint, train_dir
@@ -33,10 +35,14 @@ from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
 from abstractor.env.learn import history_length, learn, learn_dir, learn_key, reference_length
 from abstractor.env.references import Segment, record_references
+from abstractor.env.rendering import missing_gl_context, render_error
 from abstractor.env.task_env import TaskEnv
 from abstractor.errors import UsageError
 from abstractor.runs import run_dir, stage_key
 from abstractor.spec import AbstractionSpec
+
+FRAME = (640, 400)
+"""Width and height of the frames of transfer rollouts."""
 
 TRANSFER_SECTIONS = ("transfer", "derived", "backend", "regimes")
 """What transfer reads of the spec beyond its policy: every regime (held-out ones too) and the
@@ -67,8 +73,6 @@ def load_policy(policy_dir: Path) -> Any:
     path = policy_dir / "policy.pt"
     if not path.is_file():
         raise UsageError(f"{policy_dir} holds no exported policy (policy.pt); run `abstractor learn` first")
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # torch 2.13 deprecates TorchScript loading
         return torch.jit.load(str(path))
@@ -204,7 +208,15 @@ def run_battery(
 
 
 def _render(env: TaskEnv, envs: dict[str, int], active: torch.Tensor, out: Path, step: int) -> None:
-    import os
+    """Save a frame of each regime's first env, when GL can render here.
+
+    Without a GL context (none can be made, or none was chosen on a headless machine) no frame is
+    saved, with one warning, and neither for a backend that does not render; any other rendering
+    error stops the transfer.
+
+    Raises:
+        UsageError: the simulation failed to render for another reason.
+    """
 
     sims = getattr(env.provider, "sims", None)
     # Without a display, GL must have been chosen before MuJoCo was imported (the CLI does it).
@@ -218,8 +230,15 @@ def _render(env: TaskEnv, envs: dict[str, int], active: torch.Tensor, out: Path,
     for regime, i in envs.items():
         if not bool(active[i]) or sims[i] is None:
             continue
+        if type(sims[i]).render is Simulation.render:  # this backend does not render
+            return
         try:
-            frame = sims[i].render(640, 400)
-        except Exception:  # rendering is best-effort: no GL context on this machine
+            frame = sims[i].render(*FRAME)
+        except Exception as exc:
+            if not missing_gl_context(exc):
+                raise render_error(exc, *FRAME) from None
+            # Frames are optional: without a GL context the transfer goes on without them.
+            warnings.warn(f"transfer: no frames rendered, no GL context ({exc}); headless rendering "
+                          "needs MUJOCO_GL=egl or osmesa", RuntimeWarning, stacklevel=1)  # fmt: skip
             return
         matplotlib.image.imsave(out / f"{regime}_step{step:03d}.png", frame)
