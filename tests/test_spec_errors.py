@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import resource
@@ -15,6 +16,9 @@ import pytest
 from typer.testing import CliRunner
 
 from abstractor.cli.main import app
+from abstractor.spec import SpecError
+from abstractor.spec.check import validate_tree
+from abstractor.spec.source import load_tree
 
 BAD = Path(__file__).resolve().parent / "specs" / "bad"
 CASES = sorted(BAD.glob("*.yaml"))
@@ -206,3 +210,29 @@ def test_unknown_profile(spec_dir: Path) -> None:
     )
     assert result.exit_code == 2
     assert "profiles: no profile 'smok'; did you mean 'smoke'?" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("value", "field"),
+    [
+        (".nan", "sample_dt"),
+        ("-.Inf", "sample_dt"),
+        ("1.0e+400", "sample_dt"),
+        ("[1.0, {b: .NaN}]", "sample_dt[1].b"),
+    ],
+)
+def test_override_values_must_be_finite(spec_dir: Path, value: str, field: str) -> None:
+    override = f"sample_dt={value}"
+    result = CliRunner().invoke(app, ["spec", "show", str(spec_dir / "good" / "toy.yaml"), "-o", override])
+    assert result.exit_code == 2, result.output
+    assert (
+        f"override '-o {override}': {field}: '" in result.stderr and "is not a finite number" in result.stderr
+    )
+
+
+def test_spec_models_refuse_non_finite_numbers_that_bypass_the_loader(spec_dir: Path) -> None:
+    tree = load_tree(spec_dir / "good" / "toy.yaml")
+    tree.data["sample_dt"] = math.inf
+    with pytest.raises(SpecError) as info:
+        validate_tree(tree)
+    assert any(i.path == ("sample_dt",) and "finite number" in i.message for i in info.value.issues)
