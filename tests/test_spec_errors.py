@@ -16,7 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from abstractor.cli.main import app
-from abstractor.spec import SpecError
+from abstractor.spec import SpecError, reader
 from abstractor.spec.check import validate_tree
 from abstractor.spec.source import load_tree
 
@@ -236,3 +236,15 @@ def test_spec_models_refuse_non_finite_numbers_that_bypass_the_loader(spec_dir: 
     with pytest.raises(SpecError) as info:
         validate_tree(tree)
     assert any(i.path == ("sample_dt",) and "finite number" in i.message for i in info.value.issues)
+
+
+def test_troubleshooting_names_every_loader_limit() -> None:
+    """The troubleshooting page quotes each limit as the loader states it, so a changed limit shows up."""
+    text = (BAD.parents[2] / "docs" / "troubleshooting.md").read_text(encoding="utf-8")
+    for sentence in (
+        f"larger than the limit of {reader.MAX_FILE_BYTES // (1 << 20)} MiB ({reader.MAX_FILE_BYTES} bytes)",
+        f"nests deeper than the limit of {reader.MAX_DEPTH} levels",
+        f"more than the limit of {reader.MAX_VALUES} values",
+        f"longer than the limit of {reader.MAX_EXTENDS} bases",
+    ):
+        assert sentence in text, sentence
