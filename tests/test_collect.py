@@ -336,6 +336,35 @@ def test_always_unstable_fails_clearly(tmp_path: Path) -> None:
 
 
 @pytest.mark.usefixtures("test_backends")
+def test_too_many_discarded_attempts_stop_collection_and_a_larger_cap_resumes(tmp_path: Path) -> None:
+    flaky = ["backend.plugin=toy.flaky_cart", "collection.episodes={smooth: 2, rough: 8}"]
+    flaky.append("regimes.rough.backend.mode=unstable")
+    reference = collect(toy(*flaky, "collection.max_discarded=4"), tmp_path / "reference", workers=1)
+    assert reference.discarded["rough"] == {"unstable (test blow-up)": 4}
+    spec = toy(*flaky, "collection.max_discarded=0.15")  # at most 2 (0.15 of 10, rounded up)
+    with pytest.raises(CollectionError) as failure:
+        collect(spec, tmp_path / "runs", workers=1)
+    assert str(failure.value) == (
+        "3 attempts were discarded, more than collection.max_discarded allows (2: 0.15 of 10 planned "
+        "episodes), most often 'unstable (test blow-up)' (3, in regime 'rough'); fix the backend or the "
+        "excitation, or raise collection.max_discarded and rerun to resume"
+    )
+    args = ["collect", str(TOY), "-p", "smoke", "--runs-dir", str(tmp_path / "runs"), "--workers", "1"]
+    for override in [*flaky, "collection.max_discarded=0.15"]:
+        args += ["-o", override]
+    code, output = invoke(*args)
+    assert code == 1 and output.startswith("error: 3 attempts were discarded") and output.count("\n") == 1
+    # The episodes written before the stop are whole: a larger cap (not part of the key) resumes them.
+    stopped = dataset_path(spec, tmp_path / "runs")
+    assert not json.loads((stopped / "zarr.json").read_text())["attributes"]["complete"]
+    resumed = collect(toy(*flaky, "collection.max_discarded=0.5"), tmp_path / "runs", workers=1)
+    assert resumed.path == stopped and 0 < resumed.collected < 12
+    same = lambda path: {k: v for k, v in tree(path).items() if k != "zarr.json"}  # noqa: E731
+    assert same(resumed.path) == same(reference.path)
+    assert open_dataset(resumed.path).attrs["summary"] == open_dataset(reference.path).attrs["summary"]
+
+
+@pytest.mark.usefixtures("test_backends")
 def test_terminated_episodes_keep_their_samples(tmp_path: Path) -> None:
     spec = toy("backend.plugin=toy.flaky_cart", "regimes.smooth.backend.mode=terminate")
     data = open_dataset(collect(spec, tmp_path, workers=1).path)

@@ -170,6 +170,19 @@ class Backend(abc.ABC):
     def catalog(self) -> SignalCatalog:
         """Every signal this backend reports, commands included."""
 
+    def fingerprint(self, regime: BaseModel) -> str:
+        """What this backend builds for one regime: text that changes whenever the built simulator would.
+
+        The collection key includes it for every regime, beside `version`, so a cached dataset is not
+        reused once the generated model, a numeric parameter or the simulator library changed. It must
+        be cheap (build no simulator), e.g. `abstractor.contracts.mujoco_sim.mujoco_fingerprint` of the
+        generated MJCF; the default, "", adds nothing to the key.
+
+        Args:
+            regime: An instance of `regime_params`.
+        """
+        return ""
+
     @abc.abstractmethod
     def make(self, regime: BaseModel, seed: int, sample_dt: float) -> Simulation:
         """Build a simulator for one regime.

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import math
 import shutil
 import time
 from collections import Counter
@@ -20,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from abstractor.data.dataset import DatasetWriter, EpisodeRecord, read_index, read_root
-from abstractor.data.episodes import EpisodeResult, PlannedEpisode, episode_plan
+from abstractor.data.episodes import CollectionError, EpisodeResult, PlannedEpisode, episode_plan
 from abstractor.data.executor import CollectionJob, Executor, local_executor
 from abstractor.data.metadata import (
     collection_key,
@@ -111,7 +112,9 @@ def collect(
     Raises:
         UsageError: no collection section, or the directory holds something else than an
             incomplete or complete dataset of this spec (it is then left untouched).
-        CollectionError: an episode was discarded in every attempt.
+        CollectionError: an episode was discarded in every attempt, or more attempts were discarded
+            than `collection.max_discarded` allows (the episodes written so far are kept: a rerun
+            with a larger cap resumes).
     """
     started = time.perf_counter()
     collection = require_collection(spec)
@@ -157,6 +160,8 @@ def collect(
             _count(state, record.regime, len(extra["discarded"]))
         if progress:
             progress(state)
+        cap = math.ceil(collection.max_discarded * len(plan))
+        _check_discarded(existing, state.discarded, cap, collection.max_discarded, len(plan))
         missing = [(p.id, p.regime) for p in plan if p.id not in existing]
         n_workers = max(1, min(workers or collection.workers, len(missing)))
         runner = executor or local_executor(n_workers)
@@ -165,13 +170,9 @@ def collect(
             _count(state, result.regime, len(result.discarded))
             if progress:
                 progress(state)
+            _check_discarded(existing, state.discarded, cap, collection.max_discarded, len(plan))
         records = [existing[i][0] for i in sorted(existing)]
-        discarded: dict[str, dict[str, int]] = {}
-        for regime in sorted(collection.episodes):
-            reasons = Counter(
-                r for rec, extra in existing.values() if rec.regime == regime for r in extra["discarded"]
-            )
-            discarded[regime] = dict(sorted(reasons.items()))
+        discarded = _discarded(existing, sorted(collection.episodes))
         summary = {"transitions": sum(record.length - 1 for record in records), "discarded": discarded}
         writer.finish(records, {**attrs, "complete": True, "summary": summary})
         return _report(path, key, False, len(missing), records, discarded, started)
@@ -200,6 +201,38 @@ def _complete_without_lock(
     except Exception:  # a half-written root or index: the locked path decides
         return None
     return _report(path, key, True, 0, records, discarded, started)
+
+
+def _discarded(
+    existing: dict[int, tuple[EpisodeRecord, dict[str, Any]]], regimes: list[str]
+) -> dict[str, dict[str, int]]:
+    """Per regime, how many attempts were discarded for each reason."""
+    counts: dict[str, Counter[str]] = {regime: Counter() for regime in regimes}
+    for record, extra in existing.values():
+        counts[record.regime].update(extra["discarded"])
+    return {regime: dict(sorted(reasons.items())) for regime, reasons in counts.items()}
+
+
+def _check_discarded(
+    existing: dict[int, tuple[EpisodeRecord, dict[str, Any]]], total: int, cap: int, fraction: float,
+    planned: int,
+) -> None:  # fmt: skip
+    """Stop the collection when more than `cap` attempts were discarded (every episode written stays)."""
+    if total <= cap:
+        return
+    by_reason: Counter[str] = Counter()
+    in_regimes: dict[str, set[str]] = {}
+    for record, extra in existing.values():
+        by_reason.update(extra["discarded"])
+        for reason in extra["discarded"]:
+            in_regimes.setdefault(reason, set()).add(record.regime)
+    reason, n = min(by_reason.items(), key=lambda item: (-item[1], item[0]))
+    regimes = ", ".join(f"'{regime}'" for regime in sorted(in_regimes[reason]))
+    raise CollectionError(
+        f"{total} attempts were discarded, more than collection.max_discarded allows ({cap}: {fraction:g} of "
+        f"{planned} planned episodes), most often '{reason}' ({n}, in regime {regimes}); fix the backend or "
+        "the excitation, or raise collection.max_discarded and rerun to resume"
+    )
 
 
 def _count(state: CollectionProgress, regime: str, discarded: int) -> None:

@@ -37,6 +37,9 @@ from abstractor.runs import (
 )
 from abstractor.spec.models import AbstractionSpec, Collection
 
+KEY_EXCLUDED = ("collection.max_discarded",)
+"""Collection settings that decide whether collection goes on, not what it writes."""
+
 
 def require_collection(spec: AbstractionSpec) -> Collection:
     """The spec's collection section.
@@ -50,10 +53,25 @@ def require_collection(spec: AbstractionSpec) -> Collection:
 
 
 def collection_key(spec: AbstractionSpec) -> str:
-    """The key of the collection stage: its spec sections, the backend's version and the format."""
-    version = getattr(reg.backends.get(spec.backend.plugin).obj, "version", "0")
-    extra = {"backend_version": str(version), "format": f"{FORMAT}/{FORMAT_VERSION}"}
-    return stage_key(spec, COLLECTION_SECTIONS, exclude=COLLECTION_EXCLUDED, extra=extra)
+    """The key of the collection stage.
+
+    It hashes the collection's spec sections (without settings that change no data), the format, the
+    backend's `version` and, per regime, `Backend.fingerprint` (for the MuJoCo backends: the generated
+    MJCF, the numbers the simulator is built from and MuJoCo's version).
+    """
+    info = reg.backends.get(spec.backend.plugin)
+    backend: Backend = info.obj(validate_params(info.params, spec.backend.params))
+    fingerprints = {
+        name: backend.fingerprint(validate_params(backend.regime_params, regime.backend))
+        for name, regime in sorted(spec.regimes.items())
+    }
+    extra = {
+        "backend_version": str(backend.version),
+        "backend_fingerprints": fingerprints,
+        "format": f"{FORMAT}/{FORMAT_VERSION}",
+    }
+    exclude = (*COLLECTION_EXCLUDED, *KEY_EXCLUDED)
+    return stage_key(spec, COLLECTION_SECTIONS, exclude=exclude, extra=extra)
 
 
 def dataset_path(spec: AbstractionSpec, runs_dir: str | Path = DEFAULT_RUNS_DIR) -> Path:

@@ -184,6 +184,11 @@ class Collection(StrictModel):
     )
     seed: int = Field(default=0, description="Base seed; episode seeds derive from it and the episode id.")
     workers: PositiveInt = Field(default=2, description="Parallel collector processes.")
+    max_discarded: Annotated[float, Field(ge=0)] = Field(
+        default=0.2,
+        description="Collection stops once more attempts were discarded (unstable, non-finite) than this "
+        "fraction of the planned episodes, rounded up.",
+    )
 
 
 class Training(StrictModel):

@@ -19,12 +19,14 @@ rolling resistance (load-proportional, smoothed Coulomb) and aerodynamic drag ar
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from abstractor.contracts.backend import Backend, Signal, SignalCatalog, Simulation, StepInfo
+from abstractor.contracts.mujoco_sim import BadStateWatch, mujoco_fingerprint
 from abstractor.registry import backends, import_module
 from plugins.tracked import arm, mjcf
 from plugins.tracked.m113 import M113, G
@@ -140,10 +142,19 @@ class TrackedBackend(Backend):
     """M113-class skid-steered tracked vehicle with a 4-DOF arm, in MuJoCo on flat ground."""
 
     regime_params = TrackedRegime
-    version = "1"
+    version = "2"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG
+
+    def fingerprint(self, regime: BaseModel) -> str:
+        assert isinstance(regime, TrackedRegime) and isinstance(self.params, TrackedParams)
+        physics = {
+            "params": self.params.model_dump(),
+            "regime": regime.model_dump(),
+            "vehicle": asdict(M113()),
+        }
+        return mujoco_fingerprint(mjcf.tracked_xml(M113(), regime.mode, self.params.physics_dt), physics)
 
     def make(self, regime: BaseModel, seed: int, sample_dt: float) -> Simulation:
         assert isinstance(regime, TrackedRegime) and isinstance(self.params, TrackedParams)
@@ -172,11 +183,11 @@ class TrackedSim(Simulation):
             mjcf.tracked_xml(self.spec, self.mode, params.physics_dt)
         )
         self.data = self.mj.MjData(self.model)
+        self.watch = BadStateWatch(self.mj, self.data)
         self.gravity = self.model.opt.gravity.copy()
         self._ids()
         if self.mode == "drive":
             self._set_springrefs()
-        self.warnings = 0
         self._clear()
         self.command = np.concatenate([np.zeros(N_DRIVER), arm.HOME])
 
@@ -246,6 +257,7 @@ class TrackedSim(Simulation):
         """
         mj = self.mj
         mj.mj_resetData(self.model, self.data)
+        self.watch.arm()
         if self.mode == "drive":
             self.normal = np.zeros(len(self.wheel_bodies))
         else:
@@ -261,7 +273,6 @@ class TrackedSim(Simulation):
             self._substep(hold, powered=False)
         self.model.opt.gravity[:] = self.gravity
         mj.mj_forward(self.model, self.data)
-        self.warnings = self._bad_warnings()
         self.command = np.concatenate([np.zeros(N_DRIVER), arm.HOME])
         self._clear()
 
@@ -383,18 +394,13 @@ class TrackedSim(Simulation):
             if near.any():
                 self.first_limit = f"joint limit: {arm.JOINTS[int(np.flatnonzero(near)[0])]}"
 
-    def _bad_warnings(self) -> int:
-        """How often MuJoCo found a bad position, velocity or acceleration (it then resets the state)."""
-        w = self.mj.mjtWarning
-        kinds = (w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC)
-        return sum(int(self.data.warning[kind].number) for kind in kinds)
-
     def _status(self) -> StepInfo:
         d = self.data
+        bad = self.watch.check()  # MuJoCo resets a NaN or huge state itself: the state read is finite
+        if bad is not None:
+            return bad
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return StepInfo(unstable=True, reason="non-finite state")
-        if self._bad_warnings() > self.warnings:
-            return StepInfo(unstable=True, reason="solver blow-up (MuJoCo found a non-finite or huge state)")
         if np.abs(d.qvel).max() > MAX_QVEL:
             return StepInfo(unstable=True, reason=f"solver blow-up (|qvel| > {MAX_QVEL:g})")
         roll, pitch, _ = _euler(d.xquat[self.chassis])

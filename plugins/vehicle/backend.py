@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from abstractor.contracts.backend import Backend, Signal, SignalCatalog, Simulation, StepInfo
+from abstractor.contracts.mujoco_sim import BadStateWatch, mujoco_fingerprint
 from abstractor.registry import backends, import_module
 from plugins.vehicle import mjcf
 from plugins.vehicle.hmmwv import HMMWV
@@ -104,14 +106,38 @@ class VehicleBackend(Backend):
     """HMMWV-class 4WD vehicle in MuJoCo on flat, bumpy or SCM deformable-soil terrain."""
 
     regime_params = TerrainParams
-    version = "1"
+    version = "2"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG
 
+    def fingerprint(self, regime: BaseModel) -> str:
+        assert isinstance(regime, TerrainParams) and isinstance(self.params, VehicleParams)
+        soil = SOILS[regime.soil] if regime.terrain == "soft_soil" else None
+        physics = {
+            "params": self.params.model_dump(),
+            "terrain": regime.model_dump(),
+            "vehicle": asdict(HMMWV()),
+            "soil": None if soil is None else asdict(soil),
+        }
+        return mujoco_fingerprint(vehicle_xml(self.params, regime), physics)
+
     def make(self, regime: BaseModel, seed: int, sample_dt: float) -> Simulation:
         assert isinstance(regime, TerrainParams) and isinstance(self.params, VehicleParams)
         return VehicleSim(self.params, regime, seed, sample_dt)
+
+
+def vehicle_xml(params: VehicleParams, terrain: TerrainParams) -> str:
+    """The MJCF of the vehicle on `terrain` (a bumpy patch's heights are set after compiling)."""
+    spec = HMMWV()
+    hfield = ""
+    if terrain.terrain == "bumpy":
+        n = round(PATCH_SIZE / PATCH_RES) + 1
+        ground, hfield = mjcf.hfield_ground("bumps", PATCH_SIZE, 2 * terrain.bump_amplitude, 1.0, n)
+        ground = ground.replace('pos="0 0 0"', f'pos="0 0 {-terrain.bump_amplitude}"')
+    else:
+        ground = mjcf.flat_ground(spec)
+    return mjcf.vehicle_xml(spec, ground, terrain.terrain != "soft_soil", params.physics_dt, hfield)
 
 
 class VehicleSim(Simulation):
@@ -130,21 +156,14 @@ class VehicleSim(Simulation):
         self.spec = HMMWV()
         self.soil_params = SOILS[terrain.soil] if terrain.terrain == "soft_soil" else None
         self.patch_id = -1
-        hfield = ""
+        self.model = self.mj.MjModel.from_xml_string(vehicle_xml(params, terrain))
         if terrain.terrain == "bumpy":
             self.patch_id = terrain.patch if terrain.patch is not None else seed % terrain.patches
             heights = bumpy_patch(self.patch_id, terrain.bump_amplitude)
-            n = heights.shape[0]
-            ground, hfield = mjcf.hfield_ground("bumps", PATCH_SIZE, 2 * terrain.bump_amplitude, 1.0, n)
-            ground = ground.replace('pos="0 0 0"', f'pos="0 0 {-terrain.bump_amplitude}"')
-        else:
-            ground = mjcf.flat_ground(self.spec)
-        xml = mjcf.vehicle_xml(self.spec, ground, self.soil_params is None, params.physics_dt, hfield)
-        self.model = self.mj.MjModel.from_xml_string(xml)
-        if terrain.terrain == "bumpy":
             normalized = (heights + terrain.bump_amplitude) / (2 * terrain.bump_amplitude)
             self.model.hfield_data[:] = np.clip(normalized, 0, 1).ravel()
         self.data = self.mj.MjData(self.model)
+        self.watch = BadStateWatch(self.mj, self.data)
         self._ids()
         self.powertrain = Powertrain(self.spec)
         self.soil: SoilGrid | None = None
@@ -176,6 +195,7 @@ class VehicleSim(Simulation):
         """Rest on the terrain: gravity ramped in over 30 % of `settle_s`, brakes on, then held."""
         mj = self.mj
         mj.mj_resetData(self.model, self.data)
+        self.watch.arm()
         self.powertrain.reset()
         self.soil = SoilGrid(self.soil_params) if self.soil_params is not None else None
         self.center_steer = 0.0
@@ -274,6 +294,9 @@ class VehicleSim(Simulation):
 
     def _status(self) -> StepInfo:
         d = self.data
+        bad = self.watch.check()  # MuJoCo resets a NaN or huge state itself: the state read is finite
+        if bad is not None:
+            return bad
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return StepInfo(unstable=True, reason="non-finite state")
         roll, pitch, _ = _euler(d.xquat[self.chassis])

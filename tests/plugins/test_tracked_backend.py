@@ -301,7 +301,7 @@ def test_non_finite_state_huge_speed_and_rollover_are_unstable() -> None:
         info = sim.step(command())
     finally:
         mujoco.set_mju_user_warning(previous)
-    assert info.unstable and "blow-up" in info.reason and warnings
+    assert info.unstable and info.reason.startswith("MuJoCo reset a non-finite") and warnings
     sim = make(settle_s=0.2)
     sim.data.qvel[0] = 2e3
     info = sim.step(command())

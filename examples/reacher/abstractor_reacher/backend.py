@@ -22,6 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from abstractor.contracts.backend import Backend, Signal, SignalCatalog, Simulation, StepInfo
+from abstractor.contracts.mujoco_sim import BadStateWatch, mujoco_fingerprint
 from abstractor.registry import NoParams, backends, import_module
 from abstractor_reacher.model import BASE_BODY, GEAR, JOINT1_LIMIT, JOINTS, TIP_BODY, reacher_xml
 
@@ -84,10 +85,14 @@ class ReacherBackend(Backend):
     """gymnasium's 2-link planar MuJoCo reacher (its own asset, target removed), torque-controlled."""
 
     regime_params = NoParams
-    version = "1"
+    version = "2"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG
+
+    def fingerprint(self, regime: BaseModel) -> str:
+        assert isinstance(self.params, ReacherParams)
+        return mujoco_fingerprint(reacher_xml(), {"params": self.params.model_dump()})
 
     def make(self, regime: BaseModel, seed: int, sample_dt: float) -> Simulation:
         assert isinstance(self.params, ReacherParams)
@@ -114,6 +119,7 @@ class ReacherSim(Simulation):
         self.mj: Any = import_module("mujoco", "mujoco")
         self.model = self.mj.MjModel.from_xml_string(reacher_xml())
         self.data = self.mj.MjData(self.model)
+        self.watch = BadStateWatch(self.mj, self.data)
         substeps = sample_dt / self.model.opt.timestep
         if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
             raise ValueError(
@@ -126,16 +132,15 @@ class ReacherSim(Simulation):
         self.tip = self.mj.mj_name2id(self.model, self.mj.mjtObj.mjOBJ_BODY, TIP_BODY)
         self.base = self.mj.mj_name2id(self.model, self.mj.mjtObj.mjOBJ_BODY, BASE_BODY)
         self.ctrl = np.zeros(len(JOINTS))
-        self.warnings = 0
 
     def reset(self) -> None:
         """At rest in the seed's start configuration, motors off."""
         self.mj.mj_resetData(self.model, self.data)
+        self.watch.arm()
         self.data.qpos[:] = self.start
         self.ctrl = np.zeros(len(JOINTS))
         self.data.ctrl[:] = self.ctrl
         self.mj.mj_forward(self.model, self.data)
-        self.warnings = self._bad_warnings()
 
     def step(self, command: np.ndarray) -> StepInfo:
         self.ctrl = np.clip(np.asarray(command, dtype=np.float64), -1.0, 1.0)
@@ -144,18 +149,14 @@ class ReacherSim(Simulation):
             self.mj.mj_step(self.model, self.data)
         self.mj.mj_forward(self.model, self.data)
         d = self.data
+        bad = self.watch.check()  # MuJoCo resets a NaN or huge state itself: the state read is finite
+        if bad is not None:
+            return bad
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return StepInfo(unstable=True, reason="non-finite state")
-        if self._bad_warnings() > self.warnings:
-            return StepInfo(unstable=True, reason="MuJoCo found a bad state")
         if np.abs(d.qvel).max() > MAX_QVEL:
             return StepInfo(unstable=True, reason=f"|qvel| > {MAX_QVEL:g} rad/s")
         return StepInfo()
-
-    def _bad_warnings(self) -> int:
-        w = self.mj.mjtWarning
-        kinds = (w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC)
-        return sum(int(self.data.warning[kind].number) for kind in kinds)
 
     def tip_position(self) -> np.ndarray:
         """The fingertip in the base frame (m). Shape: (3,)."""

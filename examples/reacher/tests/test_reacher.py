@@ -116,6 +116,24 @@ def test_torque_joint_wrap_and_limit() -> None:
     assert rows[-1, column("reacher.limit")] == 1.0
 
 
+def test_a_blow_up_reset_by_mujoco_is_an_unstable_step() -> None:
+    import mujoco
+
+    backend = ReacherBackend(ReacherParams())
+    sim = backend.make(backend.regime_params(), 0, 0.02)
+    sim.reset()
+    assert not sim.step(np.array([0.3, -0.2])).unstable
+    sim.data.qvel[0] = 1e12  # type: ignore[attr-defined]  # MuJoCo resets the data: the state read is finite
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda message: None)  # not to stderr and MUJOCO_LOG.TXT
+    try:
+        info = sim.step(np.array([0.3, -0.2]))
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    assert info.unstable and info.reason == "MuJoCo reset a non-finite or huge state (bad qvel)"
+    assert np.isfinite(sim.read()).all()
+
+
 def test_render_top_down() -> None:
     backend = ReacherBackend(ReacherParams())
     sim = backend.make(backend.regime_params(), 0, 0.02)
