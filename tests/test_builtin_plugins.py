@@ -9,18 +9,43 @@ from typer.testing import CliRunner
 from abstractor import registry as reg
 from abstractor.cli.main import app
 from abstractor.testing import contract_for
+from plugins.tracked.arm import LOWER, UPPER
 from plugins.tracked.backend import COMMANDS as TRACKED_COMMANDS
+from tests.conftest import ROOT
 from tests.plugins.test_vehicle_maneuvers import DRIVER
 
 BUILTINS = [info for kind in reg.KINDS for info in reg.registry(kind) if info.origin == "built-in"]
 
-# Plugins whose default params are too heavy for the contract run set lighter ones here.
+
+def in_spec(name: str, *overrides: str) -> dict[str, Any]:
+    """Task and learner suites run in a shipped spec's smoke environment, the settling time shortened."""
+    return {
+        "spec": ROOT / "specs" / name,
+        "profile": "smoke",
+        "overrides": ("backend.params.settle_s=0.2", *overrides),
+    }
+
+
+# Plugins whose default params are too heavy for the contract run set lighter ones here; the task,
+# shield and learner suites get the environment or setpoint bounds they run in.
+TINY_PPO = {
+    "iterations": 2,
+    "num_steps_per_env": 4,
+    "actor_hidden": [16],
+    "critic_hidden": [16],
+    "num_mini_batches": 1,
+}
 CONTRACT_SETTINGS: dict[str, dict[str, Any]] = {
     "vehicle_maneuvers": {"commands": DRIVER},
     "mujoco.vehicle": {"params": {"settle_s": 0.2}, "steps": 10},
     "mujoco.tracked": {"params": {"settle_s": 0.2}, "steps": 10},
     "tracked_maneuvers": {"commands": TRACKED_COMMANDS},
     "arm_targets": {"commands": TRACKED_COMMANDS},
+    "trajectory_tracking": in_spec("hmmwv.yaml"),
+    "planar_goal_reach": in_spec("tracked_vehicle.yaml", "task.params.reference_s=1.0"),
+    "arm_reach": in_spec("arm.yaml"),
+    "fk_box_clearance": {"low": tuple(LOWER), "high": tuple(UPPER)},
+    "rsl_rl.ppo": {**in_spec("arm.yaml"), "train_params": TINY_PPO},
 }
 
 for _info in BUILTINS:

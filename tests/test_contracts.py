@@ -1,14 +1,23 @@
-"""The contract suites run on the toy plugins, and catch a broken backend."""
+"""The contract suites run on the toy plugins, and catch a broken backend and a broken shield."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 from pydantic import BaseModel
 
 from abstractor import registry as reg
 from abstractor.contracts.backend import Simulation, StepInfo
-from abstractor.testing import BackendContract, DerivedContract, ExcitationContract, contract_for
+from abstractor.testing import (
+    BackendContract,
+    DerivedContract,
+    ExcitationContract,
+    ShieldContract,
+    contract_for,
+)
+from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.tracked.arm import LOWER, UPPER
 from tests.fixtures.toy_plugins import CartBackend, CartParams, CartSim
 
 
@@ -62,3 +71,26 @@ def test_step_info_defaults() -> None:
 def test_contract_for_every_kind() -> None:
     for kind in reg.KINDS:
         assert contract_for(kind).kind == kind
+
+
+class _ReturnsRejected(FkBoxClearance):
+    """Flags unsafe proposals but returns them anyway: a contract violation."""
+
+    def filter(self, current: torch.Tensor, proposed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        _, rejected = super().filter(current, proposed)
+        return proposed.clone(), rejected
+
+
+class _BrokenShieldContract(ShieldContract):
+    plugin_name = "toy.returns_rejected"
+    low, high = tuple(LOWER), tuple(UPPER)
+
+
+def test_suite_catches_a_shield_that_returns_rejected_proposals() -> None:
+    reg.shields.add("toy.returns_rejected", _ReturnsRejected, params=FkBoxClearanceParams)
+    try:
+        _BrokenShieldContract().test_filter_shapes_and_determinism()
+        with pytest.raises(AssertionError, match="a rejected proposal was returned"):
+            _BrokenShieldContract().test_never_returns_a_rejected_proposal()
+    finally:
+        reg.shields.remove("toy.returns_rejected")

@@ -13,13 +13,11 @@ from abstractor.testing.contracts import (
     BackendContract,
     DerivedContract,
     ExcitationContract,
-    LearnerContract,
     ModelContract,
     PluginContract,
-    ShieldContract,
-    TaskContract,
     contract_for,
 )
+from abstractor.testing.control import LearnerContract, ShieldContract, SpecEnvironment, TaskContract
 
 __all__ = [
     "BackendContract",
@@ -29,6 +27,7 @@ __all__ = [
     "ModelContract",
     "PluginContract",
     "ShieldContract",
+    "SpecEnvironment",
     "TaskContract",
     "contract_for",
 ]

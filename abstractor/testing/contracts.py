@@ -266,39 +266,17 @@ class ModelContract(PluginContract):
             torch.testing.assert_close(model(tokens)[:, :-1], model(changed)[:, :-1])
 
 
-class TaskContract(PluginContract):
-    """A task: the shared checks only (registration, a strict params model, a docstring).
-
-    Test a task's behaviour with your own tests: build it on a `Layout` and `Segment`s, drive it
-    with a `TaskEnv` over a small `Provider` (see Writing plugins, "Unit-testing a task").
-    """
-
-    kind = "task"
-
-
-class ShieldContract(PluginContract):
-    """A shield: the shared checks only (registration, a strict params model, a docstring)."""
-
-    kind = "shield"
-
-
-class LearnerContract(PluginContract):
-    """A learner: the shared checks only (registration, a strict params model, a docstring)."""
-
-    kind = "learner"
-
-
-_SUITES: dict[str, type[PluginContract]] = {
-    "backend": BackendContract,
-    "excitation": ExcitationContract,
-    "derived": DerivedContract,
-    "model": ModelContract,
-    "task": TaskContract,
-    "shield": ShieldContract,
-    "learner": LearnerContract,
-}
-
-
 def contract_for(kind: str) -> type[PluginContract]:
     """The contract suite of plugin `kind`."""
-    return _SUITES[reg.registry(kind).kind]
+    from abstractor.testing.control import LearnerContract, ShieldContract, TaskContract
+
+    suites: dict[str, type[PluginContract]] = {
+        "backend": BackendContract,
+        "excitation": ExcitationContract,
+        "derived": DerivedContract,
+        "model": ModelContract,
+        "task": TaskContract,
+        "shield": ShieldContract,
+        "learner": LearnerContract,
+    }
+    return suites[reg.registry(kind).kind]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import ClassVar
 
 from abstractor_reacher.backend import COMMANDS
@@ -42,3 +43,6 @@ class TestReacherFk(DerivedContract):
 class TestReacherReach(TaskContract):
     plugin_name = "reacher_reach"
     params: ClassVar = {"max_steps": 20, "goal_radius": [0.08, 0.15]}
+    # The task runs in the reacher spec's environment: its simulator, started from recorded references.
+    spec = Path(__file__).resolve().parents[1] / "specs" / "reacher.yaml"
+    profile = "smoke"
