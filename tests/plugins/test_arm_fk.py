@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import mujoco
 import numpy as np
 import pydantic
@@ -157,13 +155,6 @@ def test_float32_agrees_with_float64() -> None:
     assert single.tool.dtype == torch.float32 and single.rotation.dtype == torch.float32
     assert (single.tool.double() - reference.tool).abs().max() <= 1e-4
     assert (single.translation.double() - reference.translation).abs().max() <= 1e-4
-    for dtype in (torch.float64, torch.float32):
-        batch = q.to(dtype)
-        kinematics(batch)
-        start = time.perf_counter()
-        kinematics(batch)
-        elapsed = time.perf_counter() - start
-        print(f"arm_fk: one batched FK call at 4,096 envs, {dtype}: {elapsed * 1e3:.2f} ms")
 
 
 def test_step_is_stateless_fk_keeping_dtype_and_gradients() -> None:

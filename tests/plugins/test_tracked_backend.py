@@ -332,17 +332,3 @@ def test_render_gives_an_rgb_frame() -> None:
     for mode in ("drive", "reach"):
         frame = make(mode, settle_s=0.2).render(64, 48)
         assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8 and frame.std() > 1
-
-
-def test_speed_of_one_process() -> None:
-    """Prints single-process steps/s at sample_dt 0.02 s (no assertion: the machine may be busy)."""
-    import time
-
-    for mode, cmd in (
-        ("drive", command(steering=0.3, throttle=0.7)),
-        ("reach", command(q=np.array([0.3, 0.6, -1.5, -0.3]))),
-    ):
-        sim = make(mode, settle_s=0.2)
-        start = time.perf_counter()
-        run(sim, cmd, 4.0)
-        print(f"\nmujoco.tracked {mode}: {200 / (time.perf_counter() - start):.0f} steps/s at sample_dt 0.02")
