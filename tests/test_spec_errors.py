@@ -246,5 +246,6 @@ def test_troubleshooting_names_every_loader_limit() -> None:
         f"nests deeper than the limit of {reader.MAX_DEPTH} levels",
         f"more than the limit of {reader.MAX_VALUES} values",
         f"longer than the limit of {reader.MAX_EXTENDS} bases",
+        f"wider than the limit of {reader.MAX_INT_BITS} bits",
     ):
         assert sentence in text, sentence

@@ -4,7 +4,8 @@ A spec is a file a user downloads, edits or generates, so nothing in it may make
 unsafe. Each limit below has its own sentence: a file that is not a regular file (a directory, a FIFO,
 a device, a socket), a file over `MAX_FILE_BYTES`, a control character, nesting deeper than
 `MAX_DEPTH`, more than `MAX_VALUES` values (aliases counted as often as they are used, so the
-"billion laughs" shape stops early), and a number that is not finite (`.inf`, `.nan`).
+"billion laughs" shape stops early), a number that is not finite (`.inf`, `.nan`) and an integer wider
+than `MAX_INT_BITS`.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ MAX_VALUES = 100_000
 """The most values (mappings, lists and scalars) one file may hold, each alias counted as expanded."""
 MAX_EXTENDS = 16
 """The longest chain of `extends:` bases below a spec."""
+MAX_INT_BITS = 64
+"""The widest integer (in bits, sign aside) a spec may hold; hexadecimal and sexagesimal ones included."""
 
 
 class ReadProblem(Exception):
@@ -215,14 +218,21 @@ class _Walk:
         return self.scalar(node, path)
 
     def scalar(self, node: yaml.Node, path: FieldPath) -> Any:
-        """One scalar's value; a float must be finite."""
-        value = self.loader.construct_object(node, deep=False)
+        """One scalar's value; a float must be finite, an integer must fit in `MAX_INT_BITS` bits."""
+        line = node.start_mark.line + 1
+        text = str(node.value)
+        shown = text if len(text) <= 40 else text[:40] + "…"
+        kind = node.tag.rpartition(":")[2]
+        too_big = f"'{shown}' is an integer wider than the limit of {MAX_INT_BITS} bits"
+        try:
+            value = self.loader.construct_object(node, deep=False)
+        except (ValueError, OverflowError) as exc:  # a resolved int or timestamp that Python refuses
+            message = too_big if kind == "int" else f"'{shown}' is not a valid {kind} ({exc})"
+            raise ReadProblem(message, line, path) from None
+        if isinstance(value, int) and value.bit_length() > MAX_INT_BITS:
+            raise ReadProblem(too_big, line, path)
         if isinstance(value, float) and not math.isfinite(value):
-            raise ReadProblem(
-                f"'{node.value}' is not a finite number; spec numbers must be finite",
-                node.start_mark.line + 1,
-                path,
-            )
+            raise ReadProblem(f"'{shown}' is not a finite number; spec numbers must be finite", line, path)
         return value
 
     def _top(self, path: FieldPath, line: int) -> tuple[int, FieldPath]:

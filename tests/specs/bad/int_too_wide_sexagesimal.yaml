@@ -1,0 +1,4 @@
+# expect: collection.seed | is an integer wider than the limit of 64 bits
+extends: ../good/toy.yaml
+collection:
+  seed: 1:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0:0  # <--
