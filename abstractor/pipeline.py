@@ -154,6 +154,29 @@ def selection_text(selection: dict[str, Any], checkpoint: str) -> str:
     )
 
 
+def learn_divergence(policy: Path) -> dict[str, Any]:
+    """Totals of a policy's ``learn_summary.json`` (env steps, diverged, non-finite rewards), and the
+    worst iteration's diverged fraction; empty when it has none."""
+    path = policy / "learn_summary.json"
+    if not path.is_file():
+        return {}
+    iterations = json.loads(path.read_text())["iterations"]
+    totals: dict[str, Any] = {
+        k: sum(int(r[k]) for r in iterations) for k in ("env_steps", "diverged", "nonfinite_reward")
+    }
+    totals["worst_diverged_fraction"] = max((float(r["diverged_fraction"]) for r in iterations), default=0.0)
+    return totals
+
+
+def divergence_text(totals: dict[str, Any]) -> str:
+    """The report's line on diverged NRD states during learning."""
+    return (
+        f"{totals['diverged']} of {totals['env_steps']} env steps had a diverged NRD state or a non-finite "
+        f"reward ({totals['nonfinite_reward']} non-finite rewards); worst iteration "
+        f"{100 * totals['worst_diverged_fraction']:.2f} %."
+    )
+
+
 def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy: Path, transfer_json: Path,
                  times: dict[str, float]) -> Path:  # fmt: skip
     out = Path(runs_dir) / spec.name / f"report-{transfer_json.parent.name.removeprefix('transfer-')}"
@@ -169,7 +192,9 @@ def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy:
         [p for p in (nrd / "training.png", nrd / "rollout.png") if p.is_file()],
     ))  # fmt: skip
     curve = learning_curve(policy / "learner", out)
-    sections.append(("Policy learning (PPO in the frozen NRD)", "", [curve] if curve else []))
+    divergence = learn_divergence(policy)
+    sections.append(("Policy learning (PPO in the frozen NRD)", f"<p>{divergence_text(divergence)}</p>" if divergence else "",
+                     [curve] if curve else []))  # fmt: skip
     sections += transfer_sections(spec, data, out)
     frames = sorted((transfer_json.parent / "frames").glob("*.png"))
     if frames:
@@ -200,6 +225,7 @@ def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy:
                 "transfer": {k: v["summary"] for k, v in data.get("batteries", {}).items()}
                 or data["summary"],
                 "throughput": speed_rows,
+                "learn": divergence,
             },
             indent=2,
         )

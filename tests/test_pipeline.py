@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +13,8 @@ import torch
 from typer.testing import CliRunner
 
 from abstractor.cli.main import app
-from abstractor.dynamics.checkpoint import read_meta
+from abstractor.data import dataset_path
+from abstractor.dynamics.checkpoint import load_model, read_meta, save_weights
 from abstractor.dynamics.train import selected_checkpoint, train_dir
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_task, derived_plugins
@@ -73,6 +76,48 @@ def test_run_again_reuses_every_stage_and_redo_reruns_from_the_stage(smoke_run: 
     assert learn_dir(spec, runs) == learn_dir(changed, runs)
     assert transfer_dir(spec, runs) != transfer_dir(changed, runs)
     assert train_dir(spec, runs) != train_dir(load_spec(SPEC, "smoke", ["training.seed=5"]), runs)
+
+
+def test_learn_counts_diverged_nrd_states_per_iteration(smoke_run: tuple[Path, str]) -> None:
+    runs, _ = smoke_run
+    spec = load_spec(SPEC, "smoke")
+    assert spec.learner is not None
+    policy = learn_dir(spec, runs)
+    summary = json.loads((policy / "learn_summary.json").read_text())
+    steps = spec.learner.num_envs * int(spec.learner.params["num_steps_per_env"])
+    assert summary["max_diverged_fraction"] == 0.01
+    assert [r["iteration"] for r in summary["iterations"]] == [1, 2]
+    for record in summary["iterations"]:
+        assert (record["env_steps"], record["diverged"], record["nonfinite_reward"]) == (steps, 0, 0)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(policy / "learner"))
+    events.Reload()
+    assert [e.value for e in events.Scalars("/nrd/diverged_fraction")] == [0.0, 0.0]
+    (report,) = runs.glob("hmmwv/report-*/summary.json")
+    assert json.loads(report.read_text())["learn"]["diverged"] == 0
+
+
+def test_learn_stops_when_the_nrd_diverges(smoke_run: tuple[Path, str], tmp_path: Path) -> None:
+    runs, _ = smoke_run
+    spec = load_spec(SPEC, "smoke")
+    for stage in (dataset_path(spec, runs).parent, train_dir(spec, runs)):
+        shutil.copytree(stage, tmp_path / "hmmwv" / stage.name)
+    # The smoke NRD with its output layer scaled by 1e30: its predicted states blow up.
+    checkpoint = selected_checkpoint(train_dir(spec, tmp_path))
+    model, meta = load_model(checkpoint)
+    last = [m for m in model.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.mul_(1e30)
+    save_weights(checkpoint, model, meta)
+    result = CliRunner().invoke(app, ["learn", str(SPEC), "-p", "smoke", "--runs-dir", str(tmp_path)])
+    assert result.exit_code == 2, result.output
+    # The learner's console table shares the output; the error is its own line.
+    pattern = r"^error: NRD states diverged in \d+\.\d % of env steps in PPO iteration 1 \(limit 1 %"
+    assert re.search(pattern, result.output, re.MULTILINE), result.output[-2000:]
+    assert "Traceback" not in result.output
+    (record,) = json.loads((learn_dir(spec, tmp_path) / "learn_summary.json").read_text())["iterations"]
+    assert record["diverged"] > 0.01 * record["env_steps"]
 
 
 def test_task_env_vector_api_on_the_simulator(smoke_run: tuple[Path, str]) -> None:

@@ -47,6 +47,7 @@ def test_a_backend_version_bump_changes_every_downstream_key(monkeypatch: pytest
         ("model.params.n_layer=2", {"nrd", "policy", "transfer"}),
         ("transfer.references_per_regime=1", {"transfer"}),
         ("collection.workers=1", set()),
+        ("learner.max_diverged_fraction=0.5", set()),
     ],
 )
 def test_a_change_rekeys_its_stage_and_the_stages_after_it(override: str, changed: set[str]) -> None:

@@ -1,8 +1,10 @@
 """The learn stage: PPO (or another learner plugin) inside thousands of copies of the frozen NRD.
 
 Writes ``<runs>/<name>/policy-<key>/``: the learner's logs and checkpoints, the exported policy
-(TorchScript, ONNX), ``references.json`` (which recordings the training references came from) and
-``throughput.json`` (NRD environment transitions per second during learning).
+(TorchScript, ONNX), ``references.json`` (which recordings the training references came from),
+``throughput.json`` (NRD environment transitions per second during learning) and
+``learn_summary.json`` (per learner iteration: env steps, and those with a diverged NRD state or a
+non-finite reward).
 """
 
 from __future__ import annotations
@@ -40,10 +42,53 @@ from abstractor.spec import AbstractionSpec
 LEARN_SECTIONS = ("task", "learner", "shield")
 """What the policy reads of the spec beyond its NRD (whose key `learn_key` chains in)."""
 
+LEARN_EXCLUDED = ("learner.max_diverged_fraction",)
+"""Decides whether learning goes on, not what it writes."""
+
 
 def learn_key(spec: AbstractionSpec) -> str:
     """The policy's key: its own spec sections and the key of the NRD it learns in."""
-    return stage_key(spec, LEARN_SECTIONS, extra={"upstream": train_key(spec)})
+    return stage_key(spec, LEARN_SECTIONS, exclude=LEARN_EXCLUDED, extra={"upstream": train_key(spec)})
+
+
+class DivergenceMonitor:
+    """Counts, per learner iteration, the env steps with a diverged NRD state or a non-finite reward.
+
+    Each `iteration` call reads the env's counts since the previous call, appends them to
+    ``learn_summary.json`` and stops the run when their fraction exceeds the limit.
+
+    Args:
+        env: The learning environment.
+        path: The ``learn_summary.json`` to write.
+        limit: `learner.max_diverged_fraction`.
+    """
+
+    def __init__(self, env: TaskEnv, path: Path, limit: float) -> None:
+        self.env, self.path, self.limit = env, path, limit
+        old = json.loads(path.read_text())["iterations"] if path.is_file() else []
+        self.iterations: list[dict[str, float | int | str]] = old
+
+    def iteration(self, label: int | str) -> None:
+        """Record the counts of iteration `label` (1-based, or "all").
+
+        Raises:
+            UsageError: more than `limit` of its env steps diverged.
+        """
+        counts = self.env.take_counts()
+        fraction = counts["diverged"] / max(1, counts["env_steps"])
+        self.iterations = [r for r in self.iterations if r["iteration"] != label]
+        self.iterations.append({"iteration": label, **counts, "diverged_fraction": fraction})
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(
+            json.dumps({"max_diverged_fraction": self.limit, "iterations": self.iterations}, indent=2)
+        )
+        tmp.replace(self.path)
+        if fraction > self.limit:
+            where = "the run" if label == "all" else f"PPO iteration {label}"
+            raise UsageError(
+                f"NRD states diverged in {100 * fraction:.1f} % of env steps in {where} "
+                f"(limit {100 * self.limit:g} %, learner.max_diverged_fraction; counts in {self.path})"
+            )
 
 
 def learn_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
@@ -115,17 +160,22 @@ def learn(
     learner_section = spec.learner
     info = reg.learners.get(learner_section.plugin)
     learner: Learner = info.obj(validate_params(info.params, learner_section.params))
-    if say is not None and hasattr(learner, "set_progress"):
+    monitor = DivergenceMonitor(env, out / "learn_summary.json", learner_section.max_diverged_fraction)
+    set_progress = getattr(learner, "set_progress", None)
+    if set_progress is not None:
         every = max(1, int(learner_section.params.get("iterations", 100)) // 20)
 
         def progress(done: int, total: int, reward: float) -> None:
-            if done % every == 0 or done == total:
+            monitor.iteration(done)
+            if say is not None and (done % every == 0 or done == total):
                 say(f"  PPO iteration {done}/{total}: mean episode return {reward:.3f}")
 
-        learner.set_progress(progress)
+        set_progress(progress)
     started = time.perf_counter()
     steps_before = env.total_steps
     checkpoint = learner.learn(RslRlVecEnv(env), out / "learner")
+    if set_progress is None:  # no per-iteration callback: the whole run is one window
+        monitor.iteration("all")
     elapsed = time.perf_counter() - started
     transitions = (env.total_steps - steps_before) * env.num_envs
     exports = learner.export(checkpoint, out)

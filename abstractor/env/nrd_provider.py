@@ -19,6 +19,10 @@ class NRDProvider(Provider):
     By default the model streams (one token per step from a KV cache, exact); a model that cannot
     stream, or an explicit `context`, re-runs the last k tokens every step (the paper's procedure).
 
+    `diverged` flags the envs whose predicted state, before the clamp to the spec's bounds, was
+    non-finite or beyond a bound by more than the channel's one-step delta std, since it was last
+    cleared (`TaskEnv` clears it every policy step).
+
     Args:
         model: The frozen model.
         projection: Channel names and context codes of the model.
@@ -63,6 +67,7 @@ class NRDProvider(Provider):
         self.regime = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.failed = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self.ended = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self.diverged = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self.derived = {
             name: torch.zeros(num_envs, len(p.outputs()), device=self.device)
             for name, (p, _) in derived.items()
@@ -101,8 +106,14 @@ class NRDProvider(Provider):
         out = self.streamer.step(self.tokens(self.z, action, self.regime)).to(self.z.dtype)
         z_next = self.z + out * s["delta_std"] + s["delta_mean"]
         z_next = self.projection.integrate(self.z, z_next, self.dt)  # channels integrated, not learned
+        outside = ~torch.isfinite(z_next).all(dim=1)
         if self.bounds is not None:  # the spec's physical state bounds
-            z_next = torch.clamp(z_next, *self.bounds)
+            low, high = self.bounds
+            # Beyond a bound by more than one typical step: not the jitter of a state resting on it.
+            step = self.stats["delta_std"]
+            outside |= ((z_next < low - step) | (z_next > high + step)).any(dim=1)
+            z_next = torch.clamp(z_next, low, high)
+        self.diverged |= outside
         bad = ~torch.isfinite(z_next).all(dim=1)
         self.failed |= bad
         # In place: rsl-rl steps under inference mode, so buffers must not be replaced.

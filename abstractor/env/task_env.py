@@ -17,7 +17,9 @@ class TaskEnv:
     """Steps a provider under a task: action processing, action repeat, rewards, auto-reset.
 
     An episode ends when the task terminates it, the provider's system fails (diverges) or ends it
-    (the simulator's own contact or limit checks), or the task truncates it.
+    (the simulator's own contact or limit checks), or the task truncates it. A non-finite reward is
+    replaced by 0 and counted; so is a policy step in which the provider flagged an env `diverged`
+    (the NRD's states; see `take_counts`).
 
     Args:
         task: The task (observations, reward, terminations, resets, action processing).
@@ -46,7 +48,16 @@ class TaskEnv:
         self.last_action = torch.zeros(self.num_envs, len(provider.layout.action), device=self.device)
         self.finished = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self.total_steps = 0
+        # Env steps, diverged states and non-finite rewards since the last `take_counts`.
+        self.counts = torch.zeros(3, dtype=torch.long, device=self.device)
         self.reset_all()
+
+    def take_counts(self) -> dict[str, int]:
+        """Env steps (policy steps × envs) since the last call, and how many of them had a diverged
+        state ("diverged") or a non-finite reward ("nonfinite_reward"); then starts counting anew."""
+        steps, diverged, nonfinite = (int(v) for v in self.counts.tolist())
+        self.counts.zero_()
+        return {"env_steps": steps, "diverged": diverged, "nonfinite_reward": nonfinite}
 
     def reset_all(self) -> torch.Tensor:
         ids = torch.arange(self.num_envs, device=self.device)
@@ -72,19 +83,28 @@ class TaskEnv:
 
         Returns:
             observations (num_envs, n_obs), rewards (num_envs,), terminated and truncated flags
-            (num_envs,), and extras with per-env "metrics" and the provider's "failed" and "ended"
-            flags of this step (before any reset).
+            (num_envs,), and extras with per-env "metrics", the provider's "failed" and "ended"
+            flags of this step (before any reset), and "diverged" (a diverged state or a non-finite
+            reward in this step).
         """
         action = self.task.process_action(raw.to(self.device))
         if self.shield is not None:
             action, _ = self.shield.filter(self.last_action, action)
         self.last_action.copy_(action)
+        diverged = getattr(self.provider, "diverged", None)
+        if diverged is not None:
+            diverged.zero_()
         for _ in range(self.task.action_repeat):
             self.provider.step(action)
         self.task.after_step(self.provider)
         self.episode_length_buf += 1
         self.total_steps += 1
-        self.rewards.copy_(self.task.reward(self.provider))
+        reward = self.task.reward(self.provider)
+        nonfinite = ~torch.isfinite(reward)
+        self.rewards.copy_(torch.where(nonfinite, torch.zeros_like(reward), reward))
+        diverged = diverged.clone() if diverged is not None else torch.zeros_like(nonfinite)
+        self.counts += torch.stack([torch.tensor(self.num_envs, device=self.device),
+                                    (diverged | nonfinite).sum(), nonfinite.sum()])  # fmt: skip
         failed, ended = self.provider.failed.clone(), self.provider.ended.clone()
         terminated = self.task.terminated(self.provider) | failed | ended
         truncated = (
@@ -101,7 +121,7 @@ class TaskEnv:
                 self.finished[ids] = True
                 self.provider.release(ids)
         self.obs.copy_(self.task.observe(self.provider))
-        extras = {"metrics": metrics, "failed": failed, "ended": ended}
+        extras = {"metrics": metrics, "failed": failed, "ended": ended, "diverged": diverged | nonfinite}
         return self.obs, self.rewards, terminated, truncated, extras
 
 
@@ -171,5 +191,7 @@ class RslRlVecEnv:
     def step(self, actions: torch.Tensor) -> tuple[Any, torch.Tensor, torch.Tensor, dict[str, Any]]:
         _, rewards, terminated, truncated, extras = self.env.step(actions)
         log = {f"/task/{k}": v.float().mean() for k, v in extras["metrics"].items()}
+        # The learner's logger averages these over an iteration: the fraction of its env steps.
+        log["/nrd/diverged_fraction"] = extras["diverged"].float().mean()
         dones = (terminated | truncated).long()
         return self.get_observations(), rewards, dones, {"time_outs": truncated, "log": log}

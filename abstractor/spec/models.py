@@ -79,6 +79,12 @@ class LearnerSection(PluginSection):
     references_per_regime: PositiveInt = Field(
         default=20, description="Training references cut from held-out recordings of each training regime."
     )
+    max_diverged_fraction: Fraction = Field(
+        default=0.01,
+        description="Stop learning when, in one learner iteration, more than this fraction of env steps had an "
+        "NRD state that was non-finite or beyond a state bound by more than one step's delta std (before the clamp), "
+        "or a non-finite reward.",
+    )
 
 
 class DerivedSection(PluginSection):

@@ -474,7 +474,7 @@ class ArmReach(Task):
         r = distance_exp(self.distance, p.distance_scale) + p.progress_weight * self.progress
         r = r - p.action_rate_weight * action_rate_l2(self.tanh_action, self.previous_tanh)
         r = r + p.success_bonus * self.success.float() - p.shield_penalty * self.rejected.float()
-        return torch.where(torch.isfinite(r), r, torch.zeros_like(r))
+        return r  # TaskEnv counts a non-finite reward and replaces it by 0
 
     def terminated(self, provider: Provider) -> torch.Tensor:
         """Success, a non-finite state or tool position, a joint-limit hit, a predicted collision."""

@@ -399,7 +399,7 @@ class PlanarGoalReach(Task):
         r = r + self.hit.double() * (p.arrival_bonus + p.centre_bonus * centre)
         r = r - p.leave_penalty * self._left(provider).double()
         r = r.float()
-        return torch.where(torch.isfinite(r), r, torch.zeros_like(r))
+        return r  # TaskEnv counts a non-finite reward and replaces it by 0
 
     def _left(self, provider: Provider) -> torch.Tensor:
         """Envs too far from the goal or, with `min_forward_speed`, rolling backwards. Shape: (num_envs,)."""

@@ -442,7 +442,7 @@ class TrajectoryTracking(Task):
         if self.pedal_columns:
             throttle, braking = (self.action[:, j] for j in self.pedal_columns)
             r = r - p.pedal_weight * throttle_brake_product(throttle, braking)
-        return torch.where(torch.isfinite(r), r, torch.zeros_like(r))
+        return r  # TaskEnv counts a non-finite reward and replaces it by 0
 
     def terminated(self, provider: Provider) -> torch.Tensor:
         """Position error too large, |roll| or |pitch| too large, or a non-finite state or pose."""

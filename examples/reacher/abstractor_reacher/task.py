@@ -308,7 +308,7 @@ class ReacherReach(Task):
         r = torch.exp(-self.distance / p.distance_scale) + p.progress_weight * self.progress
         r = r - p.ctrl_weight * (self.action**2).sum(dim=1)
         r = r - p.action_rate_weight * ((self.action - self.previous) ** 2).sum(dim=1)
-        return torch.where(torch.isfinite(r), r, torch.zeros_like(r))
+        return r  # TaskEnv counts a non-finite reward and replaces it by 0
 
     def terminated(self, provider: Provider) -> torch.Tensor:
         """A non-finite state or tip, or a joint faster than `max_speed`."""
