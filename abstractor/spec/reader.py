@@ -204,9 +204,7 @@ class _Walk:
                 key_line = key_node.start_mark.line + 1
                 if not isinstance(key_node, yaml.ScalarNode):
                     raise ReadProblem("a key must be a plain value, not a list or a mapping", key_line, path)
-                key = self.scalar(key_node, path)
-                if not isinstance(key, str | int | float | bool):
-                    key = str(key)
+                key = str(key_node.value)  # a key is a name as written: `on`, `1`, `~` are not True, 1, None
                 child = (*path, key)
                 if key in out:
                     raise ReadProblem("duplicate key", key_line, child)
@@ -226,9 +224,12 @@ class _Walk:
         too_big = f"'{shown}' is an integer wider than the limit of {MAX_INT_BITS} bits"
         try:
             value = self.loader.construct_object(node, deep=False)
-        except (ValueError, OverflowError) as exc:  # a resolved int or timestamp that Python refuses
-            message = too_big if kind == "int" else f"'{shown}' is not a valid {kind} ({exc})"
-            raise ReadProblem(message, line, path) from None
+        except (ValueError, OverflowError, KeyError, IndexError, AttributeError, TypeError) as exc:
+            # A resolved or explicitly tagged (`!!int`, `!!timestamp`) value that Python refuses.
+            if kind == "int" and text.lstrip("+-").replace("_", "").isdigit():
+                raise ReadProblem(too_big, line, path) from None
+            reason = f" ({exc})" if isinstance(exc, ValueError) else ""
+            raise ReadProblem(f"'{shown}' is not a valid {kind}{reason}", line, path) from None
         if isinstance(value, int) and value.bit_length() > MAX_INT_BITS:
             raise ReadProblem(too_big, line, path)
         if isinstance(value, float) and not math.isfinite(value):

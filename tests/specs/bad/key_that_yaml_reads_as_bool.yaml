@@ -1,0 +1,3 @@
+# expect: on | unknown key 'on'
+extends: ../good/toy.yaml
+on: 1  # <--
