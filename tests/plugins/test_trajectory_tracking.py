@@ -295,7 +295,13 @@ def test_rsl_rl_adapter_shapes_and_time_outs() -> None:
         assert extras["time_outs"].all() == (step == STEPS - 1) and torch.equal(
             extras["time_outs"].long(), dones
         )
-        assert set(extras["log"]) == {"/task/position_error", "/task/yaw_error", "/task/reference_done"}
+        assert set(extras["log"]) == {
+            "/task/position_error",
+            "/task/yaw_error",
+            "/task/reference_done",
+            "/nrd/diverged_fraction",
+        }
+        assert extras["log"]["/nrd/diverged_fraction"] == 0.0  # a replay of recorded, finite states
 
 
 def test_gym_vector_api_contract() -> None:
