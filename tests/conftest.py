@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 # Headless rendering: MuJoCo fixes its GL backend at first import, which may happen in any test module.
@@ -20,3 +21,15 @@ SPECS = Path(__file__).resolve().parent / "specs"
 @pytest.fixture
 def spec_dir() -> Path:
     return SPECS
+
+
+@pytest.fixture
+def mujoco_warnings() -> Iterator[list[str]]:
+    """MuJoCo's warnings, collected instead of printed (and written to MUJOCO_LOG.TXT)."""
+    import mujoco
+
+    warnings: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(warnings.append)
+    yield warnings
+    mujoco.set_mju_user_warning(previous)

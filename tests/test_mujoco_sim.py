@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import mujoco
 import numpy as np
 import pytest
@@ -22,13 +20,9 @@ XML = """
 
 
 @pytest.fixture
-def quiet() -> Iterator[list[str]]:
-    """MuJoCo's warnings, collected instead of printed (and written to MUJOCO_LOG.TXT)."""
-    warnings: list[str] = []
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(warnings.append)
-    yield warnings
-    mujoco.set_mju_user_warning(previous)
+def quiet(mujoco_warnings: list[str]) -> list[str]:
+    """MuJoCo's warnings, collected instead of printed."""
+    return mujoco_warnings
 
 
 def model() -> tuple[mujoco.MjModel, mujoco.MjData, BadStateWatch]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-import mujoco
 import numpy as np
 import pytest
 from pydantic import BaseModel
@@ -29,13 +28,9 @@ REASON = "MuJoCo reset a non-finite or huge state (bad qvel)"
 
 
 @pytest.fixture(autouse=True)
-def quiet() -> Iterator[list[str]]:
-    """MuJoCo's warnings, collected instead of printed (and written to MUJOCO_LOG.TXT)."""
-    warnings: list[str] = []
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(warnings.append)
-    yield warnings
-    mujoco.set_mju_user_warning(previous)
+def quiet(mujoco_warnings: list[str]) -> list[str]:
+    """MuJoCo's warnings, collected instead of printed, in every test of this file."""
+    return mujoco_warnings
 
 
 def vehicle(terrain: str) -> tuple[Simulation, np.ndarray]:
