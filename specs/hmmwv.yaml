@@ -121,6 +121,10 @@ profiles:
       params: {iterations: 2, num_steps_per_env: 8, actor_hidden: [32], critic_hidden: [32], num_mini_batches: 2}
     transfer: {references_per_regime: 2}
     search: {history: [8, 4], n_trials: 4}
+  paper_rules:
+    # The paper's rules at the default sizes: an episode ends at 1 m position error (the paper's text;
+    # the authors' code and the default profile: 20 m). The reward is the paper's in every profile.
+    task: {params: {max_position_error: 1.0}}
   paper:
     # The paper's dataset sizes (82k flat / 2k soil episodes) and training budget; needs a cluster-sized collection.
     collection: {episodes: {flat: 82000, soft: 2000, bumpy: 20}, workers: 16}

@@ -99,6 +99,10 @@ profiles:
       references_per_regime: 8
       params: {iterations: 2, num_steps_per_env: 8, actor_hidden: [32], critic_hidden: [32], num_mini_batches: 2}
     transfer: {references_per_regime: 2}
+  paper_rules:
+    # The paper's arrival rule and reward at the default sizes: arrival within 0.75 m at any speed, no
+    # centre bonus (the default profile requires a stop below 1 m/s and pays up to 50 more at the centre).
+    task: {params: {stop_speed: null, centre_bonus: 0.0}}
   paper:
     collection: {episodes: {flat: 2160}, workers: 16}
     model: {params: {n_layer: 3, n_head: 4, n_embd: 96, context: 16, position: learned, window: null}}
