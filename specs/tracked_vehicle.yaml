@@ -13,9 +13,7 @@ regimes:
     backend: {mode: drive, terrain: flat}
 sample_dt: 0.02
 state:
-  # The M113 has no reverse gear: at rest it stays put (its data never rolls back faster than 0.13 m/s,
-  # on settling). Left free, the NRD let a steered standstill drift backwards through zero (-0.34 m/s
-  # after 2 s) and PPO learned to "reverse" to goals behind, which the simulator cannot.
+  # vx >= 0 (the paper bounds nothing): the M113 has no reverse gear, and an unbounded NRD let PPO "reverse".
   - {name: vx, signal: chassis.vel_body.x, bounds: [0.0, null]}
   - {name: vy, signal: chassis.vel_body.y}
   - {name: wz, signal: chassis.ang_vel_body.z}
@@ -57,11 +55,10 @@ selection:
   episodes_per_regime: 12
 task:
   plugin: planar_goal_reach
-  # 60 s per goal: in MuJoCo a standstill pivot under the 0.6 throttle cap turns 180 deg in about 25 s
-  # (a 20 s U-turn at steering 0.7 sweeps a 15 m radius), so a goal 20-40 m behind needs more than the
-  # 30 s that every failure of a 300-step run (70/100) ran out of. Arrival needs a stop (below 1 m/s) and
-  # pays up to 50 more for stopping on the goal: 100/100 within 0.3 m, where the paper's policy hugged the
-  # 0.75 m edge and ours, without them, passed through at 4 m/s (99/100, 2 within 0.3 m).
+  # max_steps 600 = 60 s per goal (the paper states none): a MuJoCo standstill U-turn takes about 25 s.
+  # stop_speed: arrival needs a stop below 1 m/s (the paper: within 0.75 m at any speed, see paper_rules).
+  # centre_bonus: up to 50 more for stopping on the goal (the paper pays none).
+  # Transfer scores every policy by this rule and by the paper's (successes, successes_paper, successes_stop).
   params: {action_repeat: 5, max_steps: 600, stop_speed: 1.0, centre_bonus: 50.0}
 learner:
   plugin: rsl_rl.ppo
@@ -81,7 +78,8 @@ learner:
     actor_hidden: [256, 128, 64]
     critic_hidden: [256, 128, 64]
 transfer:
-  # The paper's battery: 100 goals from seed 12345, a fresh scene each, then the figure-8 course.
+  # The paper's battery: 100 goals from seed 12345, a fresh scene each, then the figure-8 course at
+  # figure8_size (20 m) and at the paper's ±30 m (battery figure8_paper), with the same policy.
   references_per_regime: 100
   seed: 12345
 profiles:
@@ -104,7 +102,27 @@ profiles:
     # centre bonus (the default profile requires a stop below 1 m/s and pays up to 50 more at the centre).
     task: {params: {stop_speed: null, centre_bonus: 0.0}}
   paper:
+    # The paper's sizes and rules (Secs. 5.3-5.5, Tables tab:tracked-arm-config and tab:tracked-arm-ppo,
+    # METHOD.md), each checked in tests/test_paper_profile_tracked.py.
     collection: {episodes: {flat: 2160}, workers: 16}
     model: {params: {n_layer: 3, n_head: 4, n_embd: 96, context: 16, position: learned, window: null}}
     training: {epochs: 40, batches_per_epoch: 1500, warmup_steps: 1000, batch_size: 256}
-    learner: {num_envs: 2048, nrd_context: 16, params: {iterations: 1500}}
+    task: {params: {stop_speed: null, centre_bonus: 0.0}}
+    learner:
+      num_envs: 2048
+      nrd_context: 16
+      params:
+        iterations: 1500
+        num_steps_per_env: 32
+        learning_rate: 3.0e-4
+        schedule: adaptive
+        desired_kl: 0.01
+        gamma: 0.995
+        lam: 0.95
+        clip_param: 0.2
+        num_learning_epochs: 5
+        num_mini_batches: 4
+        entropy_coef: 0.005
+        actor_hidden: [256, 128, 64]
+        critic_hidden: [256, 128, 64]
+        activation: elu
