@@ -43,6 +43,12 @@ that regime with a `torch.Generator` seeded from `seed`. With `evaluation: true`
 segment i mod len(segments) instead: the transfer stage creates one env per reference and reads the
 metrics of each env's first episode (its first done step); an auto-reset simply restarts the same
 reference, which a caller that stops at the first done never sees.
+
+Transfer. Each episode is judged by this task's rules and by the paper's: "completed" counts the
+episodes that ran to the end under this task's `max_position_error` (default 20 m, the authors' code;
+the battery's "termination_radius_m"), "completed_paper" those that also never came farther than
+`PAPER_MAX_POSITION_ERROR` (1 m, the paper's text) from the reference, i.e. that the paper's rule
+would not have terminated. "max_position_error" is each episode's largest position error.
 """
 
 from __future__ import annotations
@@ -63,6 +69,12 @@ from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
 
 POSE_OUTPUTS = ("x", "y", "yaw")
+
+PAPER_MAX_POSITION_ERROR = 1.0
+"""The paper's termination radius in m (Sec. "RL Tracking and Terrain-Conditioned Policy Transfer":
+"episodes terminate when the position error exceeds 1 m or the roll/pitch bounds are exceeded"; the
+authors' code, and this task's default `max_position_error`, use 20 m). Transfer reports
+`completed_paper` by it beside `completed` by the task's own radius."""
 
 
 def _positive(values: dict[str, float], what: str) -> dict[str, float]:
@@ -137,7 +149,8 @@ class TrajectoryTrackingParams(BaseModel):
     max_position_error: float = Field(
         default=20.0,
         gt=0,
-        description="Terminate beyond this position error in m (authors' code; paper: 1 m).",
+        description="Terminate beyond this position error in m (authors' code: 20 m; paper: 1 m, "
+        "PAPER_MAX_POSITION_ERROR, by which transfer also counts `completed_paper`).",
     )
     max_roll: float = Field(default=0.6, gt=0, description="Terminate when |roll| exceeds this, in rad.")
     max_pitch: float = Field(default=0.4, gt=0, description="Terminate when |pitch| exceeds this, in rad.")
@@ -494,14 +507,23 @@ class TrajectoryTracking(Task):
     # ------------------------------------------------------------------------------------ transfer
 
     def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
-        """XY RMSE, mean, final and yaw RMSE of the episode's errors; the driven path and the reference.
+        """The episode's errors by this task's rule and by the paper's; the driven path and the reference.
 
         Row 0 of the trace (the reset) carries no error; the path is the pose before each policy step.
+
+        Returns:
+            "status", "steps" (policy steps), "xy_rmse", "mean_error", "final_error" (m) and "yaw_rmse"
+            (rad) of the per-step errors; "max_position_error" (the largest position error to the
+            reference over the episode, m; NaN without a step); "completed_paper" (the episode
+            completed and its position error never exceeded `PAPER_MAX_POSITION_ERROR`, so the paper's
+            1 m termination would not have ended it either; roll and pitch are this task's own rule);
+            "path" and "reference" ((x, y) lists).
         """
         p = self.params
         errors, yaw = trace["position_error"][1:], trace["yaw_error"][1:]
         e = errors if len(errors) else np.array([math.nan])
         y = yaw if len(yaw) else np.array([math.nan])
+        largest = float(e.max())
         x_key, y_key = f"{p.pose}.x", f"{p.pose}.y"
         path = np.stack([trace[x_key][:-1], trace[y_key][:-1]], axis=1) if len(errors) else np.zeros((0, 2))
         segment = self.segments[env % len(self.segments)]
@@ -510,11 +532,20 @@ class TrajectoryTracking(Task):
         return {
             "status": status, "steps": len(errors), "xy_rmse": float(np.sqrt(np.mean(e**2))),
             "mean_error": float(e.mean()), "final_error": float(e[-1]),
-            "yaw_rmse": float(np.sqrt(np.mean(y**2))), "path": path.tolist(), "reference": reference.tolist(),
+            "yaw_rmse": float(np.sqrt(np.mean(y**2))), "max_position_error": largest,
+            "completed_paper": status == "completed" and largest <= PAPER_MAX_POSITION_ERROR,
+            "path": path.tolist(), "reference": reference.tolist(),
         }  # fmt: skip
 
     def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-        """Per regime: references, completed, median / mean / IQR of XY RMSE, median yaw RMSE and final error."""
+        """Per regime: completion by this task's rule and by the paper's, and the error statistics.
+
+        Columns: "references"; "completed" (episodes that ran to the end under this task's rules, i.e.
+        never beyond "termination_radius_m", this task's `max_position_error`, nor its roll/pitch
+        bounds); "completed_paper" (those that also stayed within the paper's 1 m,
+        `PAPER_MAX_POSITION_ERROR`); "termination_radius_m"; "median_xy_rmse", "mean_xy_rmse",
+        "iqr_low", "iqr_high" (quartiles of the XY RMSE), "median_yaw_rmse", "median_final_error".
+        """
         out: dict[str, dict[str, float]] = {}
         for regime in dict.fromkeys(e["regime"] for e in episodes):
             rows = [e for e in episodes if e["regime"] == regime]
@@ -523,6 +554,8 @@ class TrajectoryTracking(Task):
             out[regime] = {
                 "references": len(rows),
                 "completed": sum(r["status"] == "completed" for r in rows),
+                "completed_paper": sum(bool(r["completed_paper"]) for r in rows),
+                "termination_radius_m": self.params.max_position_error,
                 "median_xy_rmse": float(median),
                 "mean_xy_rmse": float(rmse.mean()),
                 "iqr_low": float(q1),

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -125,7 +126,9 @@ def replay_raw(task: TrajectoryTracking, step: int) -> torch.Tensor:
 def test_registered_and_n_obs_of_the_hmmwv_spec() -> None:
     info = reg.tasks.get("trajectory_tracking")
     assert info.obj is TrajectoryTracking
-    assert observation_size(info.params.model_validate({}), n_state=15, n_action=3) == 231
+    params = info.params.model_validate({})
+    assert isinstance(params, TrajectoryTrackingParams)
+    assert observation_size(params, n_state=15, n_action=3) == 231
     assert make_task().n_obs == 4 * (5 + 3) + 5 + 3 + 3 * 3 + 3
 
 
@@ -370,3 +373,73 @@ def test_nrd_provider_random_init() -> None:
     assert obs.shape == (NUM_ENVS, task.n_obs) and torch.isfinite(obs).all()
     assert (reward <= 1.0).all()
     assert torch.isfinite(task.observe(provider)).all()
+
+
+def _transfer_battery(**overrides: object) -> tuple[TrajectoryTracking, list[dict[str, Any]]]:
+    """One transfer battery (`run_battery`) over the six segments, replaying each one's actions.
+
+    Pose disturbances: env 0 is 1.5 m off at policy step 3 only, env 1 0.5 m off throughout, env 3
+    25 m off (beyond the default 20 m radius), env 4 0.99 m and env 5 1.01 m off throughout.
+    """
+    from abstractor.env.transfer import run_battery
+
+    task = make_task(num_envs=6, evaluation=True, **overrides)
+    provider = KinematicProvider(6)
+    env = TaskEnv(task, provider, auto_reset=False)
+    provider.x_bias[:] = torch.tensor([0.0, 0.5, 0.0, 25.0, 0.99, 1.01], dtype=torch.float64)
+    calls = iter(range(STEPS + 2))
+
+    def policy(obs: torch.Tensor) -> torch.Tensor:
+        step = next(calls)
+        provider.x_bias[0] = 1.5 if step == 3 else 0.0
+        return replay_raw(task, min(step, STEPS - 1))
+
+    return task, run_battery(env, policy, SEGMENTS)
+
+
+def test_transfer_episode_max_position_error_and_completed_by_the_papers_rule() -> None:
+    task, episodes = _transfer_battery()
+    status = [e["status"] for e in episodes]
+    assert status == ["completed"] * 3 + ["terminated", "completed", "completed"]
+    largest = [e["max_position_error"] for e in episodes]
+    assert largest[3] > 20.0
+    np.testing.assert_allclose(largest[:3] + largest[4:], [1.5, 0.5, 0.0, 0.99, 1.01], atol=1e-4)
+    assert episodes[0]["final_error"] < 1e-4  # the largest error is not the final one
+    assert [e["completed_paper"] for e in episodes] == [False, True, True, False, True, False]
+    summary = task.summarize_battery("references", episodes)
+    assert {k: summary[k]["references"] for k in summary} == {"flat": 3, "soft": 3}
+    assert [summary["flat"][k] for k in ("completed", "completed_paper", "termination_radius_m")] == [
+        3,
+        2,
+        20.0,
+    ]
+    assert [summary["soft"][k] for k in ("completed", "completed_paper", "termination_radius_m")] == [
+        2,
+        1,
+        20.0,
+    ]
+
+
+def test_transfer_under_the_papers_radius_completed_equals_completed_paper() -> None:
+    task, episodes = _transfer_battery(max_position_error=1.0)
+    completed = [False, True, True, False, True, False]
+    assert [e["status"] for e in episodes] == ["completed" if c else "terminated" for c in completed]
+    assert [e["completed_paper"] for e in episodes] == [e["status"] == "completed" for e in episodes]
+    summary = task.summarize_battery("references", episodes)
+    for row, count in zip(summary.values(), (2, 1), strict=True):
+        assert row["completed"] == row["completed_paper"] == count and row["termination_radius_m"] == 1.0
+
+
+def test_episode_summary_from_a_trace_array_boundary_of_the_papers_radius() -> None:
+    task = make_task(num_envs=1, evaluation=True)
+    pose = np.zeros(4)
+
+    def summary(errors: list[float], status: str) -> dict[str, Any]:
+        trace = {"position_error": np.array(errors), "yaw_error": np.zeros(4), "pose.x": pose, "pose.y": pose}
+        return task.summarize_episode(0, trace, status)
+
+    first = summary([0.0, 0.2, 1.5, 0.3], "completed")
+    assert (first["max_position_error"], first["final_error"], first["completed_paper"]) == (1.5, 0.3, False)
+    assert summary([0.0, 0.2, 1.0, 0.3], "completed")["completed_paper"] is True  # 1 m is not beyond 1 m
+    assert summary([0.0, 0.2, 0.5, 0.3], "terminated")["completed_paper"] is False
+    assert summary([7.0, 0.2, 0.5, 0.3], "completed")["max_position_error"] == 0.5  # row 0: the reset
