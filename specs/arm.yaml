@@ -63,22 +63,24 @@ selection:
   min_distance_m: 0.1
 task:
   plugin: arm_reach
-  # Two additions to the paper's reward (plugins/tasks/arm_reach.py): progress_weight, a progress shaping
-  # (without it 256 envs learned nothing in 20 iterations: the exp term is flat beyond a few decimetres),
-  # and bonus_radius 0.035 (the bonus and the termination; success is still judged at 0.05 m), which
-  # turned most near misses (closest 5-6 cm) into successes: 86 -> 91/100 in transfer.
-  params: {reference_s: 0.2, history: 1, action_repeat: 1, max_steps: 200, progress_weight: 10.0, bonus_radius: 0.035}
+  params:
+    reference_s: 0.2
+    history: 1
+    action_repeat: 1
+    max_steps: 200
+    # Not in the paper: the exp term is flat beyond a few decimetres, and progress gives far goals a gradient.
+    progress_weight: 10.0
+    # Bonus and termination inside the 0.05 m success radius, leaving room for the model's error.
+    bonus_radius: 0.035
 shield:
   plugin: fk_box_clearance
-  # The paper holds the setpoint on a rejection: an arm pressed against the hull then stalls for good (8
-  # of the 9 misses of a 91/100 policy). `project` moves along the obstacle instead (the clear candidate
-  # going farthest along the proposal: partial and shortened steps, the step projected onto the obstacle's
-  # tangent): 97/100, against 96/100 trained with `slide` (partial steps only) and 91/100 with `hold`.
+  # The paper holds the setpoint, which leaves an arm stalled against the hull; project slides along it.
   params: {fallback: project}
 learner:
   plugin: rsl_rl.ppo
-  # CPU-sized: 256 envs (the paper: 4096, in `paper`); the paper's PPO settings otherwise. 500 iterations
-  # take about 37 min on one core; the NRD's mean return levels off after about 300.
+  # CPU-sized: 256 envs, 500 iterations, the learner's default [512, 256, 128] networks (the paper's 4096,
+  # 1500 and [256, 128, 64] are in `paper`); the paper's PPO settings otherwise. 500 iterations take about
+  # 37 min on one core; the NRD's mean return levels off after about 300.
   num_envs: 256
   references_per_regime: 200
   params:
@@ -123,9 +125,44 @@ profiles:
       references_per_regime: 4
       params: {iterations: 2, num_steps_per_env: 8, actor_hidden: [32], critic_hidden: [32], num_mini_batches: 2}
     transfer: {references_per_regime: 3}
+  paper_rules:
+    # The paper's reward and shield rule at the default sizes; the rejection penalty stays the task's
+    # default (0.5): the paper penalizes a rejection but gives no magnitude.
+    task:
+      params:
+        progress_weight: 0.0
+        bonus_radius: null
+        success_radius: 0.05
+        success_bonus: 150.0
+        distance_scale: 0.15
+        action_rate_weight: 0.02
+    shield: {params: {fallback: hold}}
   paper:
-    # The paper's dataset size (15,000 episodes, 0.76 M transitions), model and PPO batch.
+    # The paper's sizes (Table tab:tracked-arm-config, tab:tracked-arm-ppo) and its rules (as paper_rules).
     collection: {episodes: {reach: 15000}, workers: 16}
     model: {params: {n_layer: 5, n_head: 8, n_embd: 256, context: 16, head_hidden: 256, position: learned, window: null}}
-    training: {batch_size: 256, epochs: 40, batches_per_epoch: 1500, warmup_steps: 1000}
-    learner: {num_envs: 4096, nrd_context: 16, params: {iterations: 1000}}
+    training: {batch_size: 256, epochs: 80, batches_per_epoch: 1500, warmup_steps: 1000}
+    task:
+      params:
+        progress_weight: 0.0
+        bonus_radius: null
+        success_radius: 0.05
+        success_bonus: 150.0
+        distance_scale: 0.15
+        action_rate_weight: 0.02
+    shield: {params: {fallback: hold}}
+    learner:
+      num_envs: 4096
+      nrd_context: 16
+      params:
+        iterations: 1500
+        actor_hidden: [256, 128, 64]
+        critic_hidden: [256, 128, 64]
+        activation: elu
+        learning_rate: 1.0e-4
+        desired_kl: 0.005
+        gamma: 0.99
+        num_steps_per_env: 64
+        num_learning_epochs: 3
+        num_mini_batches: 16
+        entropy_coef: 0.001
