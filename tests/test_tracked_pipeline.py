@@ -6,14 +6,19 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from abstractor.cli.main import app
-from abstractor.env.transfer import transfer_dir
+from abstractor.env.transfer import battery_shield, transfer_dir
+from abstractor.errors import UsageError
 from abstractor.spec import load_spec
+from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.tracked.arm import LOWER, UPPER
 from tests.conftest import ROOT
 
 
@@ -24,7 +29,7 @@ def run_smoke(spec_name: str, runs: str) -> str:
     return result.stdout
 
 
-def test_tracked_vehicle_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
+def test_tracked_vehicle_smoke_run(tmp_path: Path) -> None:
     output = run_smoke("tracked_vehicle.yaml", str(tmp_path))
     assert "closed-loop transfer, goals" in output and "closed-loop transfer, figure8" in output
     spec = load_spec(ROOT / "specs" / "tracked_vehicle.yaml", "smoke")
@@ -54,14 +59,50 @@ def test_tracked_vehicle_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
     assert bad.returncode != 0 and "expected name=value" in bad.stdout + bad.stderr
 
 
-def test_arm_smoke_run(tmp_path: pytest.TempPathFactory) -> None:
+def test_arm_smoke_run(tmp_path: Path) -> None:
     output = run_smoke("arm.yaml", str(tmp_path))
-    assert "closed-loop transfer" in output
+    assert "closed-loop transfer, goals" in output and "closed-loop transfer, goals_hold" in output
     spec = load_spec(ROOT / "specs" / "arm.yaml", "smoke")
     transfer = json.loads((transfer_dir(spec, tmp_path) / "transfer.json").read_text())
-    battery = next(iter(transfer["batteries"].values()))
-    assert len(battery["episodes"]) == 3
-    row = battery["summary"]["reach"]
-    # Contacts are MuJoCo's own count (the backend's arm.contacts signal), not only the shield's.
-    assert {"goals", "successes", "contacts", "limit_violations"} <= set(row)
-    assert row["goals"] == 3
+    # The same policy on the same goals under the spec's rejection rule (project) and the paper's (hold).
+    assert list(transfer["batteries"]) == ["goals", "goals_hold"]
+    assert transfer["summary"] == transfer["batteries"]["goals"]["summary"]  # the first battery
+    for name, fallback in (("goals", "project"), ("goals_hold", "hold")):
+        battery = transfer["batteries"][name]
+        assert len(battery["episodes"]) == 3
+        row = battery["summary"]["reach"]
+        # Contacts are MuJoCo's own count (the backend's arm.contacts signal), not only the shield's.
+        assert {"goals", "successes", "success_rate", "contacts", "limit_violations"} <= set(row)
+        assert {"rejections", "median_closest_distance", "median_time_to_success_s"} <= set(row)
+        assert row["goals"] == 3
+        assert battery["shield"]["plugin"] == "fk_box_clearance"
+        assert battery["shield"]["params"]["fallback"] == fallback
+    goals = [[e["goal"] for e in transfer["batteries"][name]["episodes"]] for name in ("goals", "goals_hold")]
+    assert goals[0] == goals[1]
+
+
+def test_a_batterys_shield_overrides_change_the_shield_it_runs_with() -> None:
+    spec = load_spec(ROOT / "specs" / "arm.yaml", "smoke")
+    own, held = battery_shield(spec, "goals", {}), battery_shield(spec, "goals_hold", {"fallback": "hold"})
+    assert isinstance(own, FkBoxClearance) and isinstance(held, FkBoxClearance)
+    assert isinstance(own.params, FkBoxClearanceParams) and isinstance(held.params, FkBoxClearanceParams)
+    assert own.params.fallback == "project" and held.params.fallback == "hold"
+    assert own.params.model_dump(exclude={"fallback"}) == held.params.model_dump(exclude={"fallback"})
+    # The rejection rule at work: on the same proposals the same rows are rejected; `hold` keeps the
+    # current setpoint there, `project` moves some of them along the obstacle.
+    rng = np.random.default_rng(3)
+    low, high = torch.tensor(LOWER), torch.tensor(UPPER)
+    current = low + torch.tensor(rng.uniform(size=(400, 4))) * (high - low)
+    current = current[own.clearance(current) >= own.params.margin]
+    proposed = current + torch.tensor(rng.normal(scale=0.5, size=current.shape))
+    (projected, rejected), (kept, also) = own.filter(current, proposed), held.filter(current, proposed)
+    assert torch.equal(rejected, also) and int(rejected.sum()) >= 10
+    assert torch.equal(kept[rejected], current[rejected])
+    assert ((projected[rejected] - current[rejected]).abs() > 1e-9).any(dim=1).sum() > 0
+    # A bad override is a sentence naming the battery and the field, not a traceback.
+    with pytest.raises(UsageError, match=r"battery 'goals_hold'.*fallback: Input should be 'hold'"):
+        battery_shield(spec, "goals_hold", {"fallback": "teleport"})
+    with pytest.raises(UsageError, match=r"battery 'x'.*fallbak: Extra inputs are not permitted"):
+        battery_shield(spec, "x", {"fallbak": "hold"})
+    with pytest.raises(UsageError, match="has no shield section"):
+        battery_shield(spec.model_copy(update={"shield": None}), "goals_hold", {"fallback": "hold"})

@@ -36,12 +36,16 @@ class Battery:
         num_envs: Envs (one episode each); None: one per evaluation start (the stage records
             `transfer.references_per_regime` starts per regime).
         regimes: Regimes whose starts it uses; None: the transfer section's.
+        shield_overrides: Shield params merged over the spec's shield params for this battery (e.g.
+            `{"fallback": "hold"}`: the same policy under another rejection rule), validated by the
+            shield plugin's params model; {}: the spec's shield. Needs a shield section.
     """
 
     name: str
     overrides: dict[str, Any] = field(default_factory=dict)
     num_envs: int | None = None
     regimes: tuple[str, ...] | None = None
+    shield_overrides: dict[str, Any] = field(default_factory=dict)
 
 
 class Task(abc.ABC):
@@ -136,7 +140,11 @@ class Task(abc.ABC):
     # ------------------------------------------------------------------ transfer batteries (optional)
 
     def batteries(self) -> tuple[Battery, ...]:
-        """The evaluation batteries the transfer stage runs, each env for one episode."""
+        """The evaluation batteries the transfer stage runs, each env for one episode.
+
+        The transfer stage calls it on a probe task that, when it `uses_shield`, has the spec's shield
+        attached (`self.shield`), so the batteries can depend on the spec's shield params.
+        """
         return (Battery("references"),)
 
     def trace(self, provider: Provider) -> dict[str, torch.Tensor]:

@@ -1,13 +1,14 @@
 """The transfer stage: the learned policy, unchanged, in the high-fidelity simulator.
 
-Same task, same observation and action processing, same shield; only the provider differs
-(`BackendProvider`). Evaluation starts are fresh rest-start recordings (never seen in training),
-`references_per_regime` per regime, held-out regimes included, seeded by `transfer.seed`. Each env
-runs one episode: the simulator is reset with the start's scene seed, the start's first commands are
-replayed to fill the history, then the policy drives until the task truncates or terminates the
-episode, the simulator ends it (its own contact or limit checks) or it fails. What an episode and a
-battery show is the task's to say (`Task.summarize_episode`, `Task.summarize_battery`): tracking
-errors for a tracking task, success and closest approach for a goal task.
+Same task, same observation and action processing, same shield (unless a battery overrides its
+params: `Battery.shield_overrides`); only the provider differs (`BackendProvider`). Evaluation
+starts are fresh rest-start recordings (never seen in training), `references_per_regime` per
+regime, held-out regimes included, seeded by `transfer.seed`. Each env runs one episode: the
+simulator is reset with the start's scene seed, the start's first commands are replayed to fill the
+history, then the policy drives until the task truncates or terminates the episode, the simulator
+ends it (its own contact or limit checks) or it fails. What an episode and a battery show is the
+task's to say (`Task.summarize_episode`, `Task.summarize_battery`): tracking errors for a tracking
+task, success and closest approach for a goal task.
 
 Writes ``<runs>/<name>/transfer-<key>/``: ``transfer.json`` and ``frames/`` (rendered frames). The
 directory appears complete or not at all (written under a temporary name, then renamed), and a
@@ -26,8 +27,11 @@ from typing import Any
 
 import numpy as np
 import torch
+from pydantic import ValidationError
 
+from abstractor import registry as reg
 from abstractor.contracts.backend import Simulation
+from abstractor.contracts.shield import Shield
 from abstractor.data.metadata import collection_key
 from abstractor.dynamics.checkpoint import read_meta
 from abstractor.dynamics.train import selected_checkpoint, train_dir
@@ -38,6 +42,7 @@ from abstractor.env.references import Segment, record_references
 from abstractor.env.rendering import missing_gl_context, render_error
 from abstractor.env.task_env import TaskEnv
 from abstractor.errors import UsageError
+from abstractor.registry import validate_params
 from abstractor.runs import run_dir, stage_key
 from abstractor.spec import AbstractionSpec
 
@@ -83,8 +88,9 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
 
     Each of the task's batteries (`Task.batteries`) runs one episode per env on fresh rest-start
     recordings; `transfer.json` holds, per battery, every episode's summary and the battery's summary
-    table (`Task.summarize_episode`, `Task.summarize_battery`); its top-level "references" and
-    "summary" repeat the first battery.
+    table (`Task.summarize_episode`, `Task.summarize_battery`) and the shield it ran with (plugin
+    and params, `Battery.shield_overrides` merged in; null without one); its top-level "references"
+    and "summary" repeat the first battery.
 
     Returns:
         The ``transfer.json`` in `transfer_dir`.
@@ -130,8 +136,13 @@ def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out
     # Every task's evaluation params: deterministic per env, seeded by the battery's seed.
     evaluation: dict[str, object] = {"evaluation": True, "seed": spec.transfer.seed}
     probe = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), 1)
-    batteries = build_task(spec, probe.layout, starts[regimes[0]][:1], 1, evaluation).batteries()
+    probe_task = build_task(spec, probe.layout, starts[regimes[0]][:1], 1, evaluation)
+    own_shield = build_shield(spec)
+    if own_shield is not None and probe_task.uses_shield:  # batteries() may read the spec's shield
+        probe_task.attach_shield(own_shield)
+    batteries = probe_task.batteries()
     probe.close()
+    shields = [battery_shield(spec, b.name, b.shield_overrides) for b in batteries]  # a bad one fails first
     policy = load_policy(policy_dir)
     out: dict[str, Any] = {"batteries": {}}
     for k, battery in enumerate(batteries):
@@ -140,16 +151,51 @@ def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out
             segments = segments[: battery.num_envs]
         provider = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), len(segments))
         task = build_task(spec, provider.layout, segments, len(segments), {**evaluation, **battery.overrides})
-        env = TaskEnv(task, provider, build_shield(spec), auto_reset=False)
+        shield = shields[k]
+        env = TaskEnv(task, provider, shield, auto_reset=False)
         episodes = run_battery(env, policy, segments, out_dir / "frames" if k == 0 else None)
         provider.close()
         out["batteries"][battery.name] = {
             "episodes": episodes,
             "summary": task.summarize_battery(battery.name, episodes),
+            "shield": None
+            if shield is None or spec.shield is None
+            else {"plugin": spec.shield.plugin, "params": shield.params.model_dump(mode="json")},
         }
     first = next(iter(out["batteries"].values()))
     out["references"], out["summary"] = first["episodes"], first["summary"]
     (out_dir / "transfer.json").write_text(json.dumps(out, indent=2))
+
+
+def battery_shield(spec: AbstractionSpec, battery: str, overrides: dict[str, Any]) -> Shield | None:
+    """The shield a battery runs with: the spec's shield params with the battery's `shield_overrides`
+    merged over them, validated by the shield plugin's params model.
+
+    Args:
+        spec: The resolved spec.
+        battery: The battery's name (for the error message).
+        overrides: `Battery.shield_overrides`; {}: the spec's own shield (`build_shield`).
+
+    Returns:
+        The shield, or None when the spec has none and there are no overrides.
+
+    Raises:
+        UsageError: overrides without a shield section, or merged params the plugin rejects.
+    """
+    if not overrides:
+        return build_shield(spec)
+    if spec.shield is None:
+        raise UsageError(f"transfer battery '{battery}' overrides the shield ({overrides}), but spec "
+                         f"'{spec.name}' has no shield section")  # fmt: skip
+    info = reg.shields.get(spec.shield.plugin)
+    try:
+        params = validate_params(info.params, {**spec.shield.params, **overrides})
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'params'}: {e['msg']}" for e in exc.errors())
+        raise UsageError(f"transfer battery '{battery}': shield_overrides {overrides} are not valid "
+                         f"{spec.shield.plugin} params: {problems}") from None  # fmt: skip
+    shield: Shield = info.obj(params)
+    return shield
 
 
 @torch.no_grad()

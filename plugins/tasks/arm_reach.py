@@ -52,6 +52,10 @@ state's q to it (the recording was heading into an obstacle): then the setpoint 
 policy is not trapped behind a held setpoint it cannot leave. `reference_s` and `history` only size
 the segments the pipeline cuts (warm-start length max(model context, history·action_repeat) + 1,
 then `reference_s` of data).
+
+Transfer batteries: `goals` under the spec's shield, and the same goals (same seed, same envs)
+under the other rejection rule, `goals_hold` (the paper's: hold the setpoint) or, when the spec's
+fallback already is `hold`, `goals_project`; both share the summary columns.
 """
 
 from __future__ import annotations
@@ -67,7 +71,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from abstractor import registry as reg
 from abstractor.contracts.shield import Shield
-from abstractor.contracts.task import Task
+from abstractor.contracts.task import Battery, Task
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
@@ -526,6 +530,19 @@ class ArmReach(Task):
         return torch.where(torch.isfinite(obs), obs, torch.zeros_like(obs))
 
     # ------------------------------------------------------------------------------------ transfer
+
+    def batteries(self) -> tuple[Battery, ...]:
+        """`goals` under the spec's shield, and the same goals under the other rejection rule.
+
+        With a shield whose params have a `fallback` (`fk_box_clearance`), the second battery swaps it:
+        `goals_hold` (the paper's rule: hold the setpoint) when the spec's fallback is not `hold`, else
+        `goals_project`, so both rules are always measured. Without such a shield: `goals` only.
+        """
+        own = getattr(self.shield.params, "fallback", None) if self.shield is not None else None
+        if own is None:
+            return (Battery("goals"),)
+        other = "project" if own == "hold" else "hold"
+        return (Battery("goals"), Battery(f"goals_{other}", shield_overrides={"fallback": other}))
 
     def trace(self, provider: Provider) -> dict[str, torch.Tensor]:
         """Distance, goal and tool xyz, the rejected and joint-limit flags, and "contacts" where the

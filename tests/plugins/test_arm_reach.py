@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from abstractor import registry as reg
+from abstractor.contracts.task import Battery
 from abstractor.dynamics.projection import Projection
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
@@ -354,7 +355,7 @@ def test_battery_summary_and_figure(tmp_path: Path) -> None:
     episodes = run_battery(env, lambda obs: torch.zeros(obs.shape[0], 4), list(SEGMENTS))
     assert [e["steps"] for e in episodes] == [5, 5, 5]
     assert [e["contact_steps"] for e in episodes] == [0, 5, 0]
-    summary = task.summarize_battery("references", episodes)
+    summary = task.summarize_battery("goals", episodes)
     row = summary["reach"]
     assert row["goals"] == 3 and row["successes"] == 0 and row["success_rate"] == 0.0
     assert (
@@ -363,8 +364,19 @@ def test_battery_summary_and_figure(tmp_path: Path) -> None:
     assert row["median_final_distance"] == pytest.approx(
         float(np.median([e["final_distance"] for e in episodes]))
     )
-    paths = ArmReach.figures("references", episodes, summary, tmp_path)
+    paths = ArmReach.figures("goals", episodes, summary, tmp_path)
     assert paths and all(p.is_file() and p.stat().st_size > 0 for p in paths)
+
+
+def test_batteries_measure_the_specs_rejection_rule_and_the_other() -> None:
+    """`goals` under the spec's shield; a second battery swaps the fallback: hold <-> project."""
+    task = make_task()
+    assert task.batteries() == (Battery("goals"),)  # no shield: one rule, one battery
+    for own, other in (("project", "hold"), ("slide", "hold"), ("hold", "project")):
+        task.attach_shield(FkBoxClearance(FkBoxClearanceParams.model_validate({"fallback": own})))
+        goals, second = task.batteries()
+        assert goals == Battery("goals")  # the spec's own shield and params
+        assert second == Battery(f"goals_{other}", shield_overrides={"fallback": other})
 
 
 def test_misuse_is_reported() -> None:
@@ -405,9 +417,9 @@ def test_on_the_reach_simulator() -> None:
         torch.testing.assert_close(provider.z[e], s.z[history - 1])
     episodes = run_battery(env, lambda obs: torch.ones(obs.shape[0], 4), segments)
     provider.close()
-    for e in episodes:
-        assert e["status"] == "completed" and e["steps"] == 20 and e["contact_steps"] == 0
-        assert e["limit_violations"] == 0 and np.isfinite(e["final_distance"])
+    for episode in episodes:
+        assert episode["status"] == "completed" and episode["steps"] == 20 and episode["contact_steps"] == 0
+        assert episode["limit_violations"] == 0 and np.isfinite(episode["final_distance"])
     # The tool by FK of the simulator's joint angles is the simulator's own tool site.
     tool = torch.stack([provider.signal(f"arm.tool.{a}") for a in "xyz"], dim=1)
     torch.testing.assert_close(provider.derived["ee"], tool, atol=1e-6, rtol=0)

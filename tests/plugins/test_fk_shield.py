@@ -44,7 +44,7 @@ FOLDED_BACK = (1.5, 1.0, -2.4, -0.5)  # shoulder pitched up, elbow folded back: 
 FOLDED_TOO_FAR = (0.0, 0.6, -3.0, -1.6)
 
 
-def shield(**params: float) -> FkBoxClearance:
+def shield(**params: float | str) -> FkBoxClearance:
     info = reg.shields.get("fk_box_clearance")
     made = info.obj(info.params.model_validate(params))
     assert isinstance(made, FkBoxClearance)
