@@ -32,6 +32,8 @@ nav:
   - Writing plugins: plugins.md
   - Abstraction search: search.md
   - Scaling: scaling.md
+  - Results: results.md
+  - History: history.md
   - Troubleshooting: troubleshooting.md
   - Reference:
       - Spec: reference/spec.md
