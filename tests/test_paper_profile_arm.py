@@ -7,6 +7,7 @@ states it. The spec is resolved by `load_spec`, the loader the CLI uses.
 
 from __future__ import annotations
 
+import functools
 import subprocess
 import sys
 from typing import Any
@@ -101,8 +102,9 @@ RULES = {
 """The fields `paper_rules` may set: the reward and the shield's rejection rule."""
 
 
+@functools.cache
 def resolved(profile: str | None) -> dict[str, Any]:
-    """The resolved spec as `abstractor spec show` dumps it."""
+    """The resolved spec as `abstractor spec show` dumps it (read-only: cached across the tests)."""
     return load_spec(ARM, profile).model_dump(mode="json", exclude={"extends"})
 
 
