@@ -53,7 +53,7 @@ collection:
   excitation:
     plugin: vehicle_maneuvers
     params: {duration_min_s: 20.0, duration_max_s: 20.0}
-  # CPU-sized default: a few minutes on 2 cores.
+  # CPU-sized default: a few minutes on 2 cores (the paper's 82k flat / 2k soil episodes are `paper`).
   episodes: {flat: 120, soft: 40, bumpy: 20}
   warmup_s: 1.0
   val_ratio: 0.2
@@ -61,11 +61,12 @@ collection:
   workers: 2
 model:
   # CPU-sized: 4 layers / 4 heads / 128 wide, 32-step context (the paper's 8/8/256/128 is the `paper` profile).
-  # Rotary positions and a 3-step attention window: PPO streams (one token per step from a KV cache), and
-  # the receptive field, 4 x (3 - 1) + 1 = 9 tokens, matches the paper's re-run of the last k tokens at k = 8.
+  # Rotary positions and a 3-step attention window so that PPO streams (one token per step from a KV cache);
+  # the receptive field is 4 x (3 - 1) + 1 = 9 tokens (the paper re-runs the last k = 16 of 128 tokens).
   plugin: causal_transformer
   params: {n_layer: 4, n_head: 4, n_embd: 128, context: 32, position: rope, window: 3}
 training:
+  # CPU-sized: 10 epochs x 300 batches (the paper's 80 x 2000 is `paper`).
   loss: huber
   channel_weights: equal_domain_combined_std
   domain_mix: {flat: 0.75, soft: 0.25}
@@ -79,6 +80,8 @@ selection:
   episodes_per_regime: 12
 task:
   plugin: trajectory_tracking
+  # Terminates at the plugin's 20 m position error, as the authors' code does (the paper's text: 1 m, in
+  # `paper_rules` and `paper`); transfer reports `completed` by this radius and `completed_paper` by 1 m.
   params: {reference_s: 11.0, action_repeat: 5, max_steps: 180, history: 10, preview: 10}
 learner:
   plugin: rsl_rl.ppo
@@ -126,10 +129,15 @@ profiles:
     # the authors' code and the default profile: 20 m). The reward is the paper's in every profile.
     task: {params: {max_position_error: 1.0}}
   paper:
-    # The paper's dataset sizes (82k flat / 2k soil episodes) and training budget; needs a cluster-sized collection.
+    # The paper's sizes, budgets and rules (tests/test_paper_profile_hmmwv.py checks each value against the
+    # paper); needs a cluster-sized collection and a GPU.
+    regimes:
+      # Flat: (329 + 81) M train/val transitions / 82k episodes = 5,000 samples = 50 s at 100 Hz, + 1 s warm-up.
+      flat: {excitation: {duration_min_s: 51.0, duration_max_s: 51.0}}
     collection: {episodes: {flat: 82000, soft: 2000, bumpy: 20}, workers: 16}
     model:
       params: {n_layer: 8, n_head: 8, n_embd: 256, context: 128, head_hidden: 256, position: learned, window: null}
     training: {epochs: 80, batches_per_epoch: 2000, warmup_steps: 1000}
+    task: {params: {max_position_error: 1.0}}
     learner: {num_envs: 2048, nrd_context: 16, params: {iterations: 1000, num_mini_batches: 8}}
     search: {history: [128, 64]}
