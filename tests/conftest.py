@@ -33,3 +33,21 @@ def mujoco_warnings() -> Iterator[list[str]]:
     mujoco.set_mju_user_warning(warnings.append)
     yield warnings
     mujoco.set_mju_user_warning(previous)
+
+
+@pytest.fixture(scope="session")
+def hmmwv_smoke_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """`abstractor run specs/hmmwv.yaml -p smoke` once per session: its runs directory and its output.
+
+    Shared by every test that reads a finished smoke run; a test that changes stages copies them first.
+    """
+    from typer.testing import CliRunner
+
+    from abstractor.cli.main import app
+
+    runs = tmp_path_factory.mktemp("hmmwv-smoke-runs")
+    result = CliRunner().invoke(
+        app, ["run", str(ROOT / "specs" / "hmmwv.yaml"), "-p", "smoke", "--runs-dir", str(runs)]
+    )
+    assert result.exit_code == 0, result.output
+    return runs, result.stdout

@@ -166,16 +166,12 @@ def test_spec_show_prints_the_papers_iterations_and_termination() -> None:
     assert shown["learner"]["nrd_context"] == 16
 
 
-def test_smoke_transfer_reports_completion_by_both_rules(tmp_path: Path) -> None:
+def test_smoke_transfer_reports_completion_by_both_rules(hmmwv_smoke_run: tuple[Path, str]) -> None:
     """The real smoke pipeline: every regime row of transfer.json has the paper's columns beside ours."""
-    from typer.testing import CliRunner
-
-    from abstractor.cli.main import app
     from abstractor.env.transfer import transfer_dir
 
-    result = CliRunner().invoke(app, ["run", str(SPEC), "-p", "smoke", "--runs-dir", str(tmp_path)])
-    assert result.exit_code == 0, result.output
-    transfer = json.loads((transfer_dir(load_spec(SPEC, "smoke"), tmp_path) / "transfer.json").read_text())
+    runs, _ = hmmwv_smoke_run
+    transfer = json.loads((transfer_dir(load_spec(SPEC, "smoke"), runs) / "transfer.json").read_text())
     assert set(transfer["summary"]) == {"flat", "soft", "bumpy"}
     for regime, row in transfer["summary"].items():
         assert row["termination_radius_m"] == 20.0

@@ -28,12 +28,9 @@ from tests.conftest import ROOT
 SPEC = ROOT / "specs" / "hmmwv.yaml"
 
 
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
-    runs = tmp_path_factory.mktemp("runs")
-    result = CliRunner().invoke(app, ["run", str(SPEC), "-p", "smoke", "--runs-dir", str(runs)])
-    assert result.exit_code == 0, result.output
-    return runs, result.stdout
+@pytest.fixture
+def smoke_run(hmmwv_smoke_run: tuple[Path, str]) -> tuple[Path, str]:
+    return hmmwv_smoke_run
 
 
 def test_run_writes_every_stage_and_the_report(smoke_run: tuple[Path, str]) -> None:

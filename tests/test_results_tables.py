@@ -35,13 +35,10 @@ record = _script("record_results")
 tables = _script("results_tables")
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The HMMWV smoke profile run end to end into a temporary runs directory."""
-    root = tmp_path_factory.mktemp("runs")
-    result = CliRunner().invoke(app, ["run", str(ROOT / SPEC), "-p", "smoke", "--runs-dir", str(root)])
-    assert result.exit_code == 0, result.output
-    return root
+@pytest.fixture
+def runs(hmmwv_smoke_run: tuple[Path, str]) -> Path:
+    """The HMMWV smoke profile run end to end (shared by the session, tests/conftest.py)."""
+    return hmmwv_smoke_run[0]
 
 
 @pytest.fixture
