@@ -7,16 +7,12 @@ states it. The spec is resolved by `load_spec`, the loader the CLI uses.
 
 from __future__ import annotations
 
-import functools
-import subprocess
-import sys
 from typing import Any
 
 import pytest
-import yaml
 
-from abstractor.spec import load_spec
 from tests.conftest import ROOT
+from tests.paper_profiles import changed_leaves, leaves, lookup, resolved, spec_show
 
 ARM = ROOT / "specs" / "arm.yaml"
 
@@ -102,30 +98,6 @@ RULES = {
 """The fields `paper_rules` may set: the reward and the shield's rejection rule."""
 
 
-@functools.cache
-def resolved(profile: str | None) -> dict[str, Any]:
-    """The resolved spec as `abstractor spec show` dumps it (read-only: cached across the tests)."""
-    return load_spec(ARM, profile).model_dump(mode="json", exclude={"extends"})
-
-
-def at(data: dict[str, Any], path: str) -> Any:
-    """The value at a dotted path (a KeyError names the missing step)."""
-    value: Any = data
-    for key in path.split("."):
-        value = value[key]
-    return value
-
-
-def leaves(data: Any, prefix: str = "") -> dict[str, Any]:
-    """Every leaf of nested mappings by dotted path (lists are leaves)."""
-    if not isinstance(data, dict):
-        return {prefix: data}
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        out.update(leaves(value, f"{prefix}.{key}" if prefix else str(key)))
-    return out
-
-
 def test_every_source_is_named() -> None:
     assert len({path for path, _, _ in PAPER}) == len(PAPER)
     assert all(source.startswith(("paper", "METHOD.md")) for _, _, source in PAPER)
@@ -133,14 +105,13 @@ def test_every_source_is_named() -> None:
 
 @pytest.mark.parametrize(("path", "value", "source"), PAPER, ids=[row[0] for row in PAPER])
 def test_paper_profile_is_the_paper(path: str, value: Any, source: str) -> None:
-    got = at(resolved("paper"), path)
+    got = lookup(resolved(ARM, "paper"), path)
     assert got == (pytest.approx(value) if isinstance(value, float) else value), f"{path}: {got} ({source})"
 
 
 def test_paper_rules_is_the_default_but_the_rules() -> None:
-    default, rules, paper = leaves(resolved(None)), leaves(resolved("paper_rules")), leaves(resolved("paper"))
-    assert set(default) == set(rules)
-    changed = {path for path in default if default[path] != rules[path]}
+    rules, paper = leaves(resolved(ARM, "paper_rules")), leaves(resolved(ARM, "paper"))
+    changed = changed_leaves(ARM, "paper_rules")
     assert changed <= RULES, f"paper_rules changes more than the rules: {sorted(changed - RULES)}"
     # It does change the rules the default departs from, and to the paper's (and `paper`'s) values.
     assert {"task.params.progress_weight", "task.params.bonus_radius", "shield.params.fallback"} <= changed
@@ -148,16 +119,7 @@ def test_paper_rules_is_the_default_but_the_rules() -> None:
 
 
 def test_spec_show_prints_the_paper_profile() -> None:
-    done = subprocess.run(
-        [sys.executable, "-m", "abstractor", "spec", "show", str(ARM), "-p", "paper"],
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=300,
-    )
-    assert done.returncode == 0, done.stderr
-    own = done.stdout.split("\nprofiles:\n")[0]  # the resolved spec, before the profiles it declares
-    shown = yaml.safe_load(own)
+    shown, own = spec_show(ARM, "paper")
     assert shown["training"]["epochs"] == 80
     assert shown["learner"]["params"]["iterations"] == 1500
     networks = shown["learner"]["params"]

@@ -10,18 +10,16 @@ leaves to a default is checked too. `paper_rules` is the default profile with th
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
-import yaml
 
 from abstractor.spec import AbstractionSpec, load_spec
 from plugins.tasks.trajectory_tracking import PAPER_MAX_POSITION_ERROR
 from tests.conftest import ROOT
+from tests.paper_profiles import lookup, spec_show
+from tests.paper_profiles import resolved as resolved_data
 
 SPEC = ROOT / "specs" / "hmmwv.yaml"
 
@@ -116,18 +114,11 @@ PAPER: list[tuple[str, Any, str]] = [
 def resolved(profile: str | None) -> dict[str, Any]:
     """The spec at `profile` as JSON data, with each regime's effective excitation params."""
     spec: AbstractionSpec = load_spec(SPEC, profile)
-    data: dict[str, Any] = json.loads(spec.model_dump_json())
+    data = resolved_data(SPEC, profile)
     assert spec.collection is not None
     base = spec.collection.excitation.params
     data["excitation"] = {name: {**base, **regime.excitation} for name, regime in spec.regimes.items()}
     return data
-
-
-def lookup(data: dict[str, Any], path: str) -> Any:
-    value: Any = data
-    for part in path.split("."):
-        value = value[part]
-    return value
 
 
 @pytest.fixture(scope="module")
@@ -155,12 +146,7 @@ def test_paper_rules_is_the_default_profile_with_the_papers_termination() -> Non
 
 
 def test_spec_show_prints_the_papers_iterations_and_termination() -> None:
-    result = subprocess.run(
-        [sys.executable, "-m", "abstractor", "spec", "show", str(SPEC), "-p", "paper"],
-        capture_output=True, text=True, env={**os.environ, "COLUMNS": "200"}, check=False, cwd=ROOT,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr
-    shown = yaml.safe_load(result.stdout)
+    shown, _ = spec_show(SPEC, "paper")
     assert shown["learner"]["params"]["iterations"] == 1000
     assert shown["task"]["params"]["max_position_error"] == 1.0
     assert shown["learner"]["nrd_context"] == 16

@@ -9,18 +9,15 @@ Sec. 5.4.1 the vehicle's goal task, Table tab:tracked-arm-ppo, Sec. 5.5 and App.
 from __future__ import annotations
 
 import math
-import os
-import subprocess
-import sys
 from typing import Any
 
 import pytest
 
-from abstractor.spec import load_spec
 from tests.conftest import ROOT
+from tests.paper_profiles import changed_leaves, leaves, lookup, resolved, spec_show
 
 SPEC = ROOT / "specs" / "tracked_vehicle.yaml"
-RULE_FIELDS = {("task", "params", "stop_speed"), ("task", "params", "centre_bonus")}
+RULE_FIELDS = {"task.params.stop_speed", "task.params.centre_bonus"}
 """The fields `paper_rules` changes: the paper's arrival rule and reward, nothing else."""
 
 PAPER: list[tuple[str, Any, str]] = [
@@ -41,9 +38,9 @@ PAPER: list[tuple[str, Any, str]] = [
     ("training.lr_min", 3e-5, "METHOD.md Training recipe: cosine to 3e-5"),
     ("training.warmup_steps", 1000, "METHOD.md Training recipe: 1000 warm-up steps"),
     ("training.weight_decay", 0.1, "METHOD.md Training recipe: AdamW weight decay 0.1"),
-    ("training.betas", (0.9, 0.95), "METHOD.md Training recipe: AdamW betas (0.9, 0.95)"),
+    ("training.betas", [0.9, 0.95], "METHOD.md Training recipe: AdamW betas (0.9, 0.95)"),
     ("training.grad_clip", 1.0, "METHOD.md Training recipe: gradient clip 1.0"),
-    ("selection.horizons_s", (5.0,), "Sec. 5.3: the vehicle scored on the 5 s horizon"),
+    ("selection.horizons_s", [5.0], "Sec. 5.3: the vehicle scored on the 5 s horizon"),
     ("task.params.action_repeat", 5, "Sec. 5.4.1: one command held five dynamics steps (10 Hz over 50 Hz)"),
     ("task.params.distance", [20.0, 40.0], "Sec. 5.4.1: goal at radius 20-40 m"),
     ("task.params.bearing", [-math.pi, math.pi], "Sec. 5.5: full angle ±pi"),
@@ -85,23 +82,9 @@ PAPER: list[tuple[str, Any, str]] = [
 ]
 
 
-def lookup(tree: Any, path: str) -> Any:
-    """The value at a dotted field path of a dumped spec."""
-    for key in path.split("."):
-        tree = tree[key]
-    return tree
-
-
-def flatten(tree: Any, prefix: tuple[str, ...] = ()) -> dict[tuple[str, ...], Any]:
-    """Every leaf of a dumped spec by its key path (lists are leaves)."""
-    if isinstance(tree, dict):
-        return {k: v for key, value in tree.items() for k, v in flatten(value, (*prefix, str(key))).items()}
-    return {prefix: tree}
-
-
 @pytest.fixture(scope="module")
 def paper() -> dict[str, Any]:
-    return load_spec(SPEC, "paper").model_dump()
+    return resolved(SPEC, "paper")
 
 
 @pytest.mark.parametrize(("path", "value", "source"), PAPER, ids=[row[0] for row in PAPER])
@@ -114,18 +97,14 @@ def test_paper_value(paper: dict[str, Any], path: str, value: Any, source: str) 
 
 
 def test_paper_rules_is_the_default_but_for_the_rule_fields() -> None:
-    default, rules = (flatten(load_spec(SPEC, p).model_dump()) for p in (None, "paper_rules"))
-    changed = {path for path in default.keys() | rules.keys() if default.get(path) != rules.get(path)}
-    assert {path for path in changed if path[0] != "profiles"} == RULE_FIELDS
-    assert rules[("task", "params", "stop_speed")] is None
-    assert rules[("task", "params", "centre_bonus")] == 0.0
+    assert changed_leaves(SPEC, "paper_rules") == RULE_FIELDS
+    rules = leaves(resolved(SPEC, "paper_rules"))
+    assert rules["task.params.stop_speed"] is None
+    assert rules["task.params.centre_bonus"] == 0.0
 
 
 def test_spec_show_prints_the_papers_iterations_and_stop_rule() -> None:
-    env = {**os.environ, "COLUMNS": "200", "OMP_NUM_THREADS": "1"}
-    shown = subprocess.run([sys.executable, "-m", "abstractor", "spec", "show", str(SPEC), "-p", "paper"],
-                           capture_output=True, text=True, env=env, check=False, timeout=300)  # fmt: skip
-    assert shown.returncode == 0, shown.stderr
-    lines = [line.strip() for line in shown.stdout.splitlines()]
+    _, shown = spec_show(SPEC, "paper")
+    lines = [line.strip() for line in shown.splitlines()]
     assert "iterations: 1500" in lines and "stop_speed: null" in lines and "centre_bonus: 0.0" in lines
     assert "num_envs: 2048" in lines
