@@ -16,6 +16,7 @@ from safetensors.torch import save_file
 
 from abstractor import registry as reg
 from abstractor.contracts.model import DynamicsModel
+from abstractor.dynamics.ensemble import Ensemble
 from abstractor.dynamics.projection import Normalization, Projection
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
@@ -34,6 +35,7 @@ class CheckpointMeta:
     dataset_key: str
     spec_json: str
     epoch: int
+    ensemble: int = 1
 
     def to_strings(self) -> dict[str, str]:
         return {
@@ -45,6 +47,7 @@ class CheckpointMeta:
             "dataset_key": self.dataset_key,
             "spec": self.spec_json,
             "epoch": str(self.epoch),
+            "ensemble": str(self.ensemble),
         }
 
     @classmethod
@@ -60,6 +63,7 @@ class CheckpointMeta:
                 dataset_key=data["dataset_key"],
                 spec_json=data["spec"],
                 epoch=int(data["epoch"]),
+                ensemble=int(data.get("ensemble", "1")),
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise UsageError(
@@ -103,15 +107,30 @@ def read_meta(path: Path) -> CheckpointMeta:
     return CheckpointMeta.from_strings(metadata, path)
 
 
-def build_model(plugin: str, params: dict[str, Any], projection: Projection) -> DynamicsModel:
-    """Instantiate a model plugin for a projection's dimensions."""
+def build_model(
+    plugin: str, params: dict[str, Any], projection: Projection, ensemble: int = 1, seed: int | None = None
+) -> DynamicsModel:
+    """Instantiate a model plugin for a projection's dimensions; `ensemble` > 1 builds an `Ensemble`.
+
+    Args:
+        seed: Seeds torch before each member is initialized (member i: seed + i); None keeps the
+            global generator as it is.
+    """
     info = reg.models.get(plugin)
-    model = info.obj(
-        validate_params(info.params, params), projection.n_state, projection.n_action, projection.n_context
-    )
-    if not isinstance(model, DynamicsModel):
-        raise UsageError(f"model plugin '{plugin}' did not build a DynamicsModel")
-    return model
+    members: list[DynamicsModel] = []
+    for i in range(ensemble):
+        if seed is not None:
+            torch.manual_seed(seed + i)
+        model = info.obj(
+            validate_params(info.params, params),
+            projection.n_state,
+            projection.n_action,
+            projection.n_context,
+        )
+        if not isinstance(model, DynamicsModel):
+            raise UsageError(f"model plugin '{plugin}' did not build a DynamicsModel")
+        members.append(model)
+    return members[0] if ensemble == 1 else Ensemble(members)
 
 
 def load_model(path: Path, expected: CheckpointMeta | None = None) -> tuple[DynamicsModel, CheckpointMeta]:
@@ -125,13 +144,19 @@ def load_model(path: Path, expected: CheckpointMeta | None = None) -> tuple[Dyna
         for what, mine, theirs in (
             ("model plugin", expected.model_plugin, meta.model_plugin),
             ("model params", expected.model_params, meta.model_params),
+            ("ensemble size", expected.ensemble, meta.ensemble),
             ("state/action/context projection", expected.projection, meta.projection),
             ("dataset", expected.dataset_key, meta.dataset_key),
         ):
             if mine != theirs:
                 raise UsageError(f"checkpoint {path} does not match the spec: its {what} differs")
-    model = build_model(meta.model_plugin, meta.model_params, meta.projection)
+    model = build_model(meta.model_plugin, meta.model_params, meta.projection, meta.ensemble)
     from safetensors.torch import load_file
 
-    model.load_state_dict(load_file(str(path)))
+    try:
+        model.load_state_dict(load_file(str(path)))
+    except (RuntimeError, OSError) as exc:
+        raise UsageError(
+            f"{path} is a corrupt NRD checkpoint: its weights do not fit the model it describes ({type(exc).__name__})"
+        ) from None
     return model.eval(), meta

@@ -14,6 +14,7 @@ from typing import Literal
 import torch
 
 from abstractor.contracts.model import DynamicsModel, Streamer
+from abstractor.dynamics.ensemble import Ensemble, EnsembleStreamer
 from abstractor.errors import UsageError
 
 Mode = Literal["auto", "stream", "recompute"]
@@ -71,6 +72,10 @@ def make_streamer(
     Raises:
         UsageError: streaming was asked of a model that cannot stream.
     """
+    if isinstance(model, Ensemble):  # every member as it would run alone
+        weight = next(model.parameters())
+        members = [make_streamer(model.member(i), batch, mode, k, cuda_graph) for i in range(model.n_members)]
+        return EnsembleStreamer(members, weight.device)
     if mode != "recompute" and k is None:
         streamer = model.streamer(batch)
         if streamer is not None:

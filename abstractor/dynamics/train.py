@@ -32,6 +32,7 @@ from abstractor.dynamics.checkpoint import (
     save_state,
     save_weights,
 )
+from abstractor.dynamics.ensemble import Ensemble, disagreement
 from abstractor.dynamics.evaluate import (
     EvalEpisodes,
     evaluate_rollouts,
@@ -41,7 +42,7 @@ from abstractor.dynamics.evaluate import (
     round_robin,
 )
 from abstractor.dynamics.projection import Normalization, Projection, channel_weights, compute_normalization
-from abstractor.dynamics.sampler import EpisodeCache, WindowSampler
+from abstractor.dynamics.sampler import EpisodeCache, WindowSampler, make_tokens
 from abstractor.errors import UsageError
 from abstractor.runs import run_dir, stage_key
 from abstractor.spec import AbstractionSpec
@@ -153,9 +154,32 @@ def prepare(spec: AbstractionSpec, runs_dir: str | Path, out: Path | None = None
     )  # fmt: skip
     assert spec.model is not None
     meta = CheckpointMeta(spec.model.plugin, dict(spec.model.params), projection, normalization,
-                          dataset.collection_key, spec.model_dump_json(), epoch=-1)  # fmt: skip
+                          dataset.collection_key, spec.model_dump_json(), epoch=-1,
+                          ensemble=spec.model.ensemble)  # fmt: skip
     return Prepared(spec, dataset, projection, normalization, regimes, eval_regimes, cache, train_ids,
                     eval_episodes, weights, meta)  # fmt: skip
+
+
+def member_episodes(
+    train_ids: dict[str, list[int]], members: int, bootstrap: bool, seed: int
+) -> list[dict[str, list[int]]]:
+    """Training episodes per sampler: one shared set, or one bootstrap resample per member.
+
+    A resample draws, per regime, as many episodes as there are with replacement (member i from
+    seed + i); a repeated episode is sampled in proportion to its count.
+    """
+    if not bootstrap or members == 1:
+        return [train_ids]
+    out = []
+    for i in range(members):
+        rng = np.random.default_rng([seed, i])
+        out.append(
+            {
+                r: [int(x) for x in rng.choice(ids, size=len(ids), replace=True)]
+                for r, ids in train_ids.items()
+            }
+        )
+    return out
 
 
 def lr_at(step: int, spec: AbstractionSpec) -> float:
@@ -198,11 +222,20 @@ def train(
     t = spec.training
     torch.manual_seed(t.seed)
     assert spec.model is not None
-    model = build_model(spec.model.plugin, dict(spec.model.params), prep.projection)
+    members = spec.model.ensemble
+    model = build_model(spec.model.plugin, dict(spec.model.params), prep.projection, members,
+                        seed=t.seed if members > 1 else None)  # fmt: skip
+    if members > 1:
+        torch.manual_seed(t.seed)  # noise and dropout draws as a single model's
+    parts = list(model.members) if isinstance(model, Ensemble) else [model]
     optimizer = optimizer_for(model, spec)
-    sampler = WindowSampler(prep.cache, prep.normalization, prep.train_ids,
-                            t.domain_mix or {r: 1 / len(prep.regimes) for r in prep.regimes},
-                            t.batch_size, model.context_length, t.seed)  # fmt: skip
+    mix = t.domain_mix or {r: 1 / len(prep.regimes) for r in prep.regimes}
+    samplers = [
+        WindowSampler(
+            prep.cache, prep.normalization, ids, mix, t.batch_size, model.context_length, t.seed + i
+        )
+        for i, ids in enumerate(member_episodes(prep.train_ids, members, spec.model.bootstrap, t.seed))
+    ]
     start_epoch, history = 0, []
     state_path = out / "state.pt"
     if state_path.is_file():
@@ -212,13 +245,19 @@ def train(
         loaded, _ = load_model(weights_path, prep.meta)
         model.load_state_dict(loaded.state_dict())
         optimizer.load_state_dict(state["optimizer"])
-        sampler.set_state(json.loads(state["sampler"]))
+        sampler_states = json.loads(state["sampler"])
+        for sampler, sampler_state in zip(
+            samplers, sampler_states if isinstance(sampler_states, list) else [sampler_states], strict=True
+        ):
+            sampler.set_state(sampler_state)
         torch.set_rng_state(state["torch_rng"])
         history = [
             json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()[:start_epoch]
         ]
     (out / "metrics.jsonl").write_text("".join(json.dumps(h) + "\n" for h in history))
-    forward: Callable[[torch.Tensor], torch.Tensor] = torch.compile(model) if t.compile else model
+    forwards: list[Callable[[torch.Tensor], torch.Tensor]] = [
+        torch.compile(part) if t.compile else part for part in parts
+    ]
     n_state = prep.projection.n_state
     stats = prep.normalization.arrays()
     noise_gain = torch.from_numpy((stats["state_std"] / stats["delta_std"]).astype(np.float32))
@@ -230,29 +269,35 @@ def train(
         for k in range(t.batches_per_epoch):
             for group in optimizer.param_groups:
                 group["lr"] = lr_at(step, spec)
-            batch = sampler.sample()
-            tokens, targets = batch.tokens, batch.targets
-            if t.state_noise > 0:
-                tokens, targets = perturb_states(tokens, targets, n_state, t.state_noise, noise_gain)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=t.precision == "bf16"):
-                pred = forward(tokens)
-            loss = residual_loss(pred.float(), targets, prep.weights, t.loss, t.huber_delta)
+            batches = [sampler.sample() for sampler in samplers]
+            losses = []
+            for i, forward in enumerate(forwards):
+                batch = batches[i % len(batches)]
+                tokens, targets = batch.tokens, batch.targets
+                if t.state_noise > 0:
+                    tokens, targets = perturb_states(tokens, targets, n_state, t.state_noise, noise_gain)
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=t.precision == "bf16"):
+                    pred = forward(tokens)
+                losses.append(residual_loss(pred.float(), targets, prep.weights, t.loss, t.huber_delta))
+            # Members share no weights: the sum's gradient is each member's own, clipped per member.
+            loss = torch.stack(losses).sum()
             if not torch.isfinite(loss):
                 raise UsageError(
                     f"training diverged at epoch {epoch}, step {k} (loss {loss.item()}); lower training.lr"
                 )
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip)
+            for part in parts:
+                torch.nn.utils.clip_grad_norm_(part.parameters(), t.grad_clip)
             optimizer.step()
-            running += loss.item()
+            running += loss.item() / len(parts)
             step += 1
             if progress:
                 progress("train", epoch, k + 1, {"loss": running / (k + 1)})
         train_time = time.perf_counter() - started
         record = _validate(prep, model, epoch, running / t.batches_per_epoch, train_time)
         history.append(record)
-        _checkpoint(out, model, optimizer, sampler, prep.meta, epoch, record)
+        _checkpoint(out, model, optimizer, samplers, prep.meta, epoch, record)
         if writer is not None:
             for name, value in _flat(record).items():
                 writer.add_scalar(name, value, epoch)
@@ -277,7 +322,11 @@ def _validate(
     started = time.perf_counter()
     rollout, _ = evaluate_rollouts(prep.spec, model, prep.projection, prep.normalization, prep.eval_episodes)
     losses = [v["loss"] for r, v in one_step.items() if r in prep.regimes] or [math.nan]
+    record: dict[str, Any] = {}
+    if isinstance(model, Ensemble):
+        record["members"] = member_spread(prep, model)
     return {
+        **record,
         "epoch": epoch,
         "train_loss": train_loss,
         "val_loss": sum(losses) / len(losses),
@@ -293,8 +342,36 @@ def _validate(
     }
 
 
-def _checkpoint(out: Path, model: DynamicsModel, optimizer: torch.optim.Optimizer, sampler: WindowSampler,
-                meta: CheckpointMeta, epoch: int, record: dict[str, Any]) -> None:  # fmt: skip
+def member_spread(prep: Prepared, model: Ensemble) -> dict[str, Any]:
+    """Each member's one-step validation loss (mean over training regimes) and, per regime, the mean
+    disagreement of the members' teacher-forced predictions on the validation windows."""
+    t = prep.spec.training
+    val_loss = []
+    for i in range(model.n_members):
+        one_step = one_step_errors(model.member(i), prep.projection, prep.normalization, prep.eval_episodes,
+                                   prep.weights, t.loss, t.huber_delta, dt=prep.spec.sample_dt)  # fmt: skip
+        losses = [v["loss"] for r, v in one_step.items() if r in prep.regimes] or [math.nan]
+        val_loss.append(sum(losses) / len(losses))
+    spread: dict[str, float] = {}
+    window = model.context_length
+    with torch.no_grad():
+        for regime, ep in prep.eval_episodes.items():
+            tokens = []
+            for k in range(len(ep.ids)):
+                length = int(ep.length[k])
+                z, a = ep.z[k, :length].numpy(), ep.a[k, :length].numpy()
+                for start in range(0, length - window, window):
+                    tokens.append(make_tokens(z[start : start + window], a[start : start + window],
+                                              prep.projection.context_codes[regime], prep.normalization.arrays()))  # fmt: skip
+            if tokens:
+                outputs = model.member_outputs(torch.from_numpy(np.stack(tokens)))
+                spread[regime] = float(disagreement(outputs).mean())
+    return {"val_loss": val_loss, "disagreement": spread}
+
+
+def _checkpoint(out: Path, model: DynamicsModel, optimizer: torch.optim.Optimizer,
+                samplers: list[WindowSampler], meta: CheckpointMeta, epoch: int,
+                record: dict[str, Any]) -> None:  # fmt: skip
     from dataclasses import replace
 
     save_weights(out / f"epoch-{epoch:04d}.safetensors", model, replace(meta, epoch=epoch))
@@ -304,7 +381,9 @@ def _checkpoint(out: Path, model: DynamicsModel, optimizer: torch.optim.Optimize
     save_state(out / "state.pt", {
         "epoch": epoch,
         "optimizer": optimizer.state_dict(),
-        "sampler": json.dumps(sampler.state()),
+        "sampler": json.dumps(
+            samplers[0].state() if len(samplers) == 1 else [sampler.state() for sampler in samplers]
+        ),
         "torch_rng": torch.get_rng_state(),
     })  # fmt: skip
 

@@ -361,6 +361,14 @@ class _CrossChecker:
                 ("selection", "trajectory"),
                 f"no derived output '{trajectory}'{did_you_mean(trajectory, self.spec.derived)}",
             )
+        learner = self.spec.learner
+        if learner is not None and learner.uncertainty is not None:
+            members = self.spec.model.ensemble if self.spec.model is not None else 1
+            if members < 2:
+                self.error(
+                    ("learner", "uncertainty"),
+                    f"needs an ensemble to measure disagreement; set model.ensemble to 2 or more (it is {members})",
+                )
         if self.spec.search is not None:
             self.check_search(state_names)
 

@@ -52,6 +52,17 @@ class ModelSection(PluginSection):
 
     kind: ClassVar[str] = "model"
 
+    ensemble: PositiveInt = Field(
+        default=1,
+        description="Members trained on the same data from different seeds (member i from training.seed + i); "
+        "the NRD predicts their mean and reports their disagreement.",
+    )
+    bootstrap: bool = Field(
+        default=False,
+        description="Train each member on its own bootstrap resample of the training episodes (member 0 keeps "
+        "them all when there is one member).",
+    )
+
 
 class TaskSection(PluginSection):
     """The RL task: observations, reward, terminations, resets and action processing."""
@@ -63,6 +74,22 @@ class ShieldSection(PluginSection):
     """A safety filter on proposed actions."""
 
     kind: ClassVar[str] = "shield"
+
+
+class Uncertainty(StrictModel):
+    """How the policy learns with an NRD ensemble's disagreement (RWM-U style)."""
+
+    penalty: Annotated[float, Field(ge=0)] = Field(
+        default=0.0, description="Reward minus penalty × disagreement, per policy step."
+    )
+    terminate_above: PositiveFloat | None = Field(
+        default=None,
+        description="End an episode whose disagreement exceeds this value (normalized Δz units).",
+    )
+    member: Literal["random", "mean"] = Field(
+        default="mean",
+        description="Which prediction drives an env: a member drawn per env at each reset (as RWM-U), or the mean.",
+    )
 
 
 class LearnerSection(PluginSection):
@@ -84,6 +111,10 @@ class LearnerSection(PluginSection):
         description="Stop learning when, in one learner iteration, more than this fraction of env steps had an "
         "NRD state that was non-finite or beyond a state bound by more than one step's delta std (before the clamp), "
         "or a non-finite reward.",
+    )
+    uncertainty: Uncertainty | None = Field(
+        default=None,
+        description="Penalise or end episodes where the NRD ensemble's members disagree (needs model.ensemble > 1).",
     )
 
 
