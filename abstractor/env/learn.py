@@ -127,10 +127,12 @@ def nrd_env(
         prep.dataset, prep.projection, derived, prep.regimes, spec.learner.references_per_regime,
         reference_length(spec), history, seed=spec.training.seed,
     )  # fmt: skip
+    uncertainty = spec.learner.uncertainty
     provider = NRDProvider(model, prep.projection, normalization, derived, tuple(spec.regimes), num_envs,
-                           spec.sample_dt, context=spec.learner.nrd_context, device=device, mode=mode)  # fmt: skip
+                           spec.sample_dt, context=spec.learner.nrd_context, device=device, mode=mode,
+                           member=uncertainty.member if uncertainty else "mean", seed=spec.training.seed)  # fmt: skip
     task = build_task(spec, provider.layout, segments, num_envs, device=provider.device)
-    return TaskEnv(task, provider, build_shield(spec)), segments
+    return TaskEnv(task, provider, build_shield(spec), uncertainty=uncertainty), segments
 
 
 def learn(
@@ -168,7 +170,9 @@ def learn(
         def progress(done: int, total: int, reward: float) -> None:
             monitor.iteration(done)
             if say is not None and (done % every == 0 or done == total):
-                say(f"  PPO iteration {done}/{total}: mean episode return {reward:.3f}")
+                spread = monitor.iterations[-1].get("disagreement")
+                extra = f", NRD disagreement {spread:.4f}" if isinstance(spread, float) else ""
+                say(f"  PPO iteration {done}/{total}: mean episode return {reward:.3f}{extra}")
 
         set_progress(progress)
     started = time.perf_counter()

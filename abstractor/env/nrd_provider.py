@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Literal
 
 import torch
 
 from abstractor.contracts.derived import Derived
 from abstractor.contracts.model import DynamicsModel
+from abstractor.dynamics.ensemble import Ensemble, EnsembleStreamer
 from abstractor.dynamics.projection import Normalization, Projection
 from abstractor.dynamics.streaming import Mode, make_streamer
 from abstractor.env.provider import Layout, Provider, WarmStart
@@ -23,6 +25,11 @@ class NRDProvider(Provider):
     non-finite or beyond a bound by more than the channel's one-step delta std, since it was last
     cleared (`TaskEnv` clears it every policy step).
 
+    With an ensemble (`abstractor.dynamics.ensemble.Ensemble`), `disagreement` holds each env's
+    members' spread of the predicted normalized Δz at the last model step (zeros for a single model;
+    also `signal("nrd.disagreement")`), and `member` picks what drives an env: the members' mean, or
+    one member drawn per env at each reset ("random", as RWM-U does).
+
     Args:
         model: The frozen model.
         projection: Channel names and context codes of the model.
@@ -33,6 +40,8 @@ class NRDProvider(Provider):
         dt: Seconds per model step.
         context: Tokens recomputed per step (the paper's k=16); None streams when the model can.
         mode: "auto", "stream" or "recompute" (see `abstractor.dynamics.streaming.make_streamer`).
+        member: "mean" or "random" (an ensemble's member per env, drawn at each reset).
+        seed: Seeds the member draws.
     """
 
     def __init__(
@@ -47,6 +56,8 @@ class NRDProvider(Provider):
         context: int | None = None,
         device: str | torch.device = "cpu",
         mode: Mode = "auto",
+        member: Literal["mean", "random"] = "mean",
+        seed: int = 0,
     ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -54,6 +65,10 @@ class NRDProvider(Provider):
             p.requires_grad_(False)
         self.num_envs = num_envs
         self.streamer = make_streamer(self.model, num_envs, mode, context)
+        self.members = self.model.n_members if isinstance(self.model, Ensemble) else 1
+        self.member = member
+        self.generator = torch.Generator(device="cpu").manual_seed(seed)
+        self.disagreement = torch.zeros(num_envs, device=self.device)
         self.layout = Layout(projection.state_names, projection.action_names,
                              {name: plugin.outputs() for name, (plugin, _) in derived.items()}, regimes)  # fmt: skip
         self.stats = {k: torch.from_numpy(v).to(self.device) for k, v in normalization.arrays().items()}
@@ -95,6 +110,10 @@ class NRDProvider(Provider):
         self.z[env_ids] = z[:, -1]
         self.regime[env_ids] = regime
         self.failed[env_ids] = False
+        self.disagreement[env_ids] = 0.0
+        if isinstance(self.streamer, EnsembleStreamer) and self.member == "random":
+            draw = torch.randint(0, self.members, (len(env_ids),), generator=self.generator)
+            self.streamer.member[env_ids] = draw.to(self.device)
         for name, (plugin, _) in self.plugins.items():
             values = self.derived[name]
             values[env_ids] = warm.derived[name].to(self.device, values.dtype)
@@ -104,6 +123,8 @@ class NRDProvider(Provider):
     def step(self, action: torch.Tensor) -> None:
         s = self.stats
         out = self.streamer.step(self.tokens(self.z, action, self.regime)).to(self.z.dtype)
+        if isinstance(self.streamer, EnsembleStreamer):
+            self.disagreement.copy_(self.streamer.disagreement)
         z_next = self.z + out * s["delta_std"] + s["delta_mean"]
         z_next = self.projection.integrate(self.z, z_next, self.dt)  # channels integrated, not learned
         outside = ~torch.isfinite(z_next).all(dim=1)
@@ -121,3 +142,7 @@ class NRDProvider(Provider):
         channels = torch.cat([self.z, action], dim=-1)
         for name, (plugin, columns) in self.plugins.items():
             self.derived[name].copy_(plugin.step(channels[:, columns].to(self.derived[name].dtype)))
+
+    def signal(self, name: str) -> torch.Tensor | None:
+        """ "nrd.disagreement": the ensemble members' spread at the last model step; None otherwise."""
+        return self.disagreement if name == "nrd.disagreement" else None

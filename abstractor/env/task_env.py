@@ -11,6 +11,7 @@ import torch
 from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import Task
 from abstractor.env.provider import Provider
+from abstractor.spec.models import Uncertainty
 
 
 class TaskEnv:
@@ -28,12 +29,21 @@ class TaskEnv:
             applies it itself; otherwise each processed action is filtered here against the last one.
         auto_reset: Restart finished envs at once (learning). Without it (transfer batteries) a
             finished env is released to the provider and left alone until `reset_all`.
+        uncertainty: The spec's `learner.uncertainty`: the reward loses penalty × the policy step's
+            disagreement (`NRDProvider.disagreement`, mean over the action repeats), and
+            an episode whose disagreement exceeds `terminate_above` ends.
     """
 
     def __init__(
-        self, task: Task, provider: Provider, shield: Shield | None = None, auto_reset: bool = True
+        self,
+        task: Task,
+        provider: Provider,
+        shield: Shield | None = None,
+        auto_reset: bool = True,
+        uncertainty: Uncertainty | None = None,
     ) -> None:
         self.task, self.provider, self.auto_reset = task, provider, auto_reset
+        self.uncertainty = uncertainty
         self.shield = None if shield is not None and task.uses_shield else shield
         if shield is not None and task.uses_shield:
             task.attach_shield(shield)
@@ -50,14 +60,27 @@ class TaskEnv:
         self.total_steps = 0
         # Env steps, diverged states and non-finite rewards since the last `take_counts`.
         self.counts = torch.zeros(3, dtype=torch.long, device=self.device)
+        # Sum of disagreement and episodes ended by it, since the last `take_counts`.
+        self.uncertain = torch.zeros(2, device=self.device)
+        self.disagreement = torch.zeros(self.num_envs, device=self.device)
         self.reset_all()
 
-    def take_counts(self) -> dict[str, int]:
+    def take_counts(self) -> dict[str, int | float]:
         """Env steps (policy steps × envs) since the last call, and how many of them had a diverged
-        state ("diverged") or a non-finite reward ("nonfinite_reward"); then starts counting anew."""
+        state ("diverged") or a non-finite reward ("nonfinite_reward"); in an NRD also the mean
+        disagreement per env step and the episodes it ended; then starts counting anew."""
         steps, diverged, nonfinite = (int(v) for v in self.counts.tolist())
+        total, ended = self.uncertain.tolist()
         self.counts.zero_()
-        return {"env_steps": steps, "diverged": diverged, "nonfinite_reward": nonfinite}
+        self.uncertain.zero_()
+        out: dict[str, int | float] = {
+            "env_steps": steps,
+            "diverged": diverged,
+            "nonfinite_reward": nonfinite,
+        }
+        if getattr(self.provider, "disagreement", None) is not None:
+            out |= {"disagreement": total / max(1, steps), "uncertainty_terminated": int(ended)}
+        return out
 
     def reset_all(self) -> torch.Tensor:
         ids = torch.arange(self.num_envs, device=self.device)
@@ -84,8 +107,9 @@ class TaskEnv:
         Returns:
             observations (num_envs, n_obs), rewards (num_envs,), terminated and truncated flags
             (num_envs,), and extras with per-env "metrics", the provider's "failed" and "ended"
-            flags of this step (before any reset), and "diverged" (a diverged state or a non-finite
-            reward in this step).
+            flags of this step (before any reset), "diverged" (a diverged state or a non-finite
+            reward in this step) and "disagreement" (the NRD ensemble's, mean over the step; zeros
+            without an ensemble).
         """
         action = self.task.process_action(raw.to(self.device))
         if self.shield is not None:
@@ -94,19 +118,31 @@ class TaskEnv:
         diverged = getattr(self.provider, "diverged", None)
         if diverged is not None:
             diverged.zero_()
+        signal = getattr(self.provider, "disagreement", None)
+        self.disagreement.zero_()
         for _ in range(self.task.action_repeat):
             self.provider.step(action)
+            if signal is not None:
+                self.disagreement += signal
+        self.disagreement /= self.task.action_repeat
         self.task.after_step(self.provider)
         self.episode_length_buf += 1
         self.total_steps += 1
         reward = self.task.reward(self.provider)
         nonfinite = ~torch.isfinite(reward)
+        if self.uncertainty is not None and self.uncertainty.penalty > 0:
+            reward = reward - self.uncertainty.penalty * self.disagreement
         self.rewards.copy_(torch.where(nonfinite, torch.zeros_like(reward), reward))
         diverged = diverged.clone() if diverged is not None else torch.zeros_like(nonfinite)
         self.counts += torch.stack([torch.tensor(self.num_envs, device=self.device),
                                     (diverged | nonfinite).sum(), nonfinite.sum()])  # fmt: skip
         failed, ended = self.provider.failed.clone(), self.provider.ended.clone()
         terminated = self.task.terminated(self.provider) | failed | ended
+        if self.uncertainty is not None and self.uncertainty.terminate_above is not None:
+            uncertain = (self.disagreement > self.uncertainty.terminate_above) & ~terminated & ~self.finished
+            terminated = terminated | uncertain
+            self.uncertain[1] += uncertain.sum()
+        self.uncertain[0] += self.disagreement.sum()
         truncated = (
             self.task.truncated() | (self.episode_length_buf >= self.max_episode_length)
         ) & ~terminated
@@ -121,7 +157,8 @@ class TaskEnv:
                 self.finished[ids] = True
                 self.provider.release(ids)
         self.obs.copy_(self.task.observe(self.provider))
-        extras = {"metrics": metrics, "failed": failed, "ended": ended, "diverged": diverged | nonfinite}
+        extras = {"metrics": metrics, "failed": failed, "ended": ended, "diverged": diverged | nonfinite,
+                  "disagreement": self.disagreement.clone()}  # fmt: skip
         return self.obs, self.rewards, terminated, truncated, extras
 
 
@@ -193,5 +230,6 @@ class RslRlVecEnv:
         log = {f"/task/{k}": v.float().mean() for k, v in extras["metrics"].items()}
         # The learner's logger averages these over an iteration: the fraction of its env steps.
         log["/nrd/diverged_fraction"] = extras["diverged"].float().mean()
+        log["/nrd/disagreement"] = extras["disagreement"].mean()
         dones = (terminated | truncated).long()
         return self.get_observations(), rewards, dones, {"time_outs": truncated, "log": log}
