@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -46,17 +43,17 @@ def test_tracked_vehicle_smoke_run(tmp_path: Path) -> None:
         assert len(episode["path"]) == episode["steps"] + 1
     page = next(tmp_path.glob("tracked_vehicle/report-*/report.html")).read_text()
     assert "transfer_goals_paths.png" in page and "transfer_figure8_paths.png" in page
-    # The constant-command probe of the trained NRD against the simulator.
-    probe = [sys.executable, str(ROOT / "scripts" / "probe_commands.py"), str(ROOT / "specs" / "tracked_vehicle.yaml"),
-             "-p", "smoke", "--runs-dir", str(tmp_path), "--seconds", "1"]  # fmt: skip
-    done = subprocess.run([*probe, "--probe", "steering=1,throttle=0.6,braking=1"], capture_output=True, text=True,
-                          env={**os.environ, "COLUMNS": "120"}, check=False)  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    assert "simulator" in done.stdout and "NRD" in done.stdout and "pose at the end" in done.stdout
-    for channel in ("vx", "vy", "wz"):
-        assert f"│ {channel} " in done.stdout
-    bad = subprocess.run([*probe, "--probe", "gas=1"], capture_output=True, text=True, check=False)
-    assert bad.returncode != 0 and "expected name=value" in bad.stdout + bad.stderr
+    # The constant-command probes of the trained NRD against the simulator.
+    probe = ["probe", str(ROOT / "specs" / "tracked_vehicle.yaml"), "-p", "smoke", "--runs", str(tmp_path),
+             "--levels", "1", "--seconds", "1"]  # fmt: skip
+    done = CliRunner().invoke(app, probe)
+    assert done.exit_code == 0, done.output
+    (path,) = tmp_path.glob("tracked_vehicle/probe-*/probe.json")
+    probes = json.loads(path.read_text())["probes"]
+    assert {p["start"] for p in probes} == {"rest", "moving"}
+    assert any(p["label"] == "throttle=1, braking=1" for p in probes)  # both pedals pressed together
+    bad = CliRunner().invoke(app, [*probe, "--regime", "nowhere"])
+    assert bad.exit_code == 2 and "unknown regime 'nowhere'" in bad.output
 
 
 def test_arm_smoke_run(tmp_path: Path) -> None:
