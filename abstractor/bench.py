@@ -8,7 +8,8 @@ Everything is measured in one process, one after the other, so the ratios hold o
    fraction of that peak — fresh weights, since the cost does not depend on them;
 3. the NRD environment: the spec's task over `envs` copies of the trained model (or fresh weights when
    none is trained yet), task observations, rewards, derived outputs and resets included, in dynamics
-   steps/s (env transitions x action repeat, the paper's measure);
+   steps/s (env transitions x action repeat, the paper's measure), and the same env as one model and
+   as an N-member ensemble (fresh weights, back to back: what an ensemble costs);
 4. the backend's single-process steps/s and real-time factor per regime, driven by the spec's
    excitation, and the NRD-to-backend ratio per regime.
 """
@@ -28,6 +29,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from abstractor import registry as reg
 from abstractor.contracts.model import DynamicsModel, Streamer
 from abstractor.dynamics.checkpoint import build_model, load_model
+from abstractor.dynamics.ensemble import Ensemble
 from abstractor.dynamics.streaming import make_streamer
 from abstractor.env.build import build_backend
 from abstractor.errors import UsageError
@@ -153,23 +155,32 @@ def nrd_environment(
     device: torch.device,
     mode: str = "auto",
     say: Say = _quiet,
+    members: int | None = None,
 ) -> dict[str, Any]:
-    """Dynamics steps/s of the spec's task inside `envs` copies of its NRD (trained if available)."""
+    """Dynamics steps/s of the spec's task inside `envs` copies of its NRD (trained if available).
+
+    Args:
+        members: Measure fresh weights of the spec's model as an ensemble of this many members (1: a
+            single model) instead of the trained NRD.
+    """
     from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
     from abstractor.env.learn import nrd_env
 
     if spec.task is None or spec.learner is None or spec.model is None:
         raise UsageError(f"spec '{spec.name}' needs model, task and learner sections to bench its NRD env")
     nrd = train_dir(spec, runs_dir)
-    trained = (nrd / "selection.json").is_file()
+    trained = members is None and (nrd / "selection.json").is_file()
     prep = prepare(spec, runs_dir, nrd if trained else None)
     if trained:
         model, meta = load_model(selected_checkpoint(nrd), prep.meta)
         normalization = meta.normalization
     else:
-        say("  (no trained NRD for this spec yet: fresh weights; the cost per step is the same)")
+        if members is None:
+            say("  (no trained NRD for this spec yet: fresh weights; the cost per step is the same)")
         torch.manual_seed(spec.training.seed)
-        model = build_model(spec.model.plugin, dict(spec.model.params), prep.projection)
+        count = members if members is not None else spec.model.ensemble
+        model = build_model(spec.model.plugin, dict(spec.model.params), prep.projection, count,
+                            seed=spec.training.seed if count > 1 else None)  # fmt: skip
         normalization = prep.normalization
     env, _ = nrd_env(spec, prep, model, normalization, envs, mode=mode, device=device)  # type: ignore[arg-type]
     generator = torch.Generator(device="cpu").manual_seed(0)
@@ -185,15 +196,36 @@ def nrd_environment(
     repeat = env.task.action_repeat
     result = {
         "num_envs": envs,
+        "members": model.n_members if isinstance(model, Ensemble) else 1,
         "trained_weights": trained,
         "streaming": type(env.provider.streamer).__name__ != "RecomputeStreamer",  # type: ignore[attr-defined]
         "action_repeat": repeat,
         "transitions_per_s": envs / per_step,
         "dynamics_steps_per_s": envs * repeat / per_step,
     }
-    say(f"  NRD env, {envs} envs: {result['transitions_per_s']:.0f} transitions/s = "
+    what = f"{result['members']}-member ensemble" if result["members"] > 1 else "NRD env"
+    say(f"  {what}, {envs} envs: {result['transitions_per_s']:.0f} transitions/s = "
         f"{result['dynamics_steps_per_s']:.0f} dynamics steps/s (action repeat {repeat})")  # fmt: skip
     return result
+
+
+def ensemble_cost(
+    spec: AbstractionSpec, runs_dir: str | Path, envs: int, seconds: float, device: torch.device,
+    members: int, say: Say = _quiet,
+) -> dict[str, Any]:  # fmt: skip
+    """A single model's and a `members`-member ensemble's NRD env rates, fresh weights, back to back.
+
+    `ratio_to_ideal` is the ensemble's rate over 1/members of the single model's: 1.0 when members cost
+    their FLOPs and nothing more.
+    """
+    single = nrd_environment(spec, runs_dir, envs, seconds, device, say=say, members=1)
+    ensemble = nrd_environment(spec, runs_dir, envs, seconds, device, say=say, members=members)
+    ratio = ensemble["dynamics_steps_per_s"] / single["dynamics_steps_per_s"]
+    say(
+        f"  ensemble / single: {ratio:.3f} (ideal 1/{members} = {1 / members:.3f}; {ratio * members:.2f} of it)"
+    )
+    return {"members": members, "single": single, "ensemble": ensemble, "ratio": ratio,
+            "ratio_to_ideal": ratio * members}  # fmt: skip
 
 
 def backend_steps(spec: AbstractionSpec, seconds: float, say: Say = _quiet) -> dict[str, dict[str, float]]:
@@ -241,8 +273,14 @@ def bench(
     env_bench: bool = True,
     backend_bench: bool = True,
     cuda_graph: bool = False,
+    ensemble: int = 5,
 ) -> dict[str, Any]:
-    """Run every measurement (the env and backend parts can be skipped); see the module docstring."""
+    """Run every measurement (the env and backend parts can be skipped); see the module docstring.
+
+    Args:
+        ensemble: Also measure the NRD env with fresh weights as one model and as an ensemble of this
+            many members (< 2: skip).
+    """
     if spec.model is None:
         raise UsageError(f"spec '{spec.name}' has no model section to benchmark")
     dev = torch.device(device)
@@ -261,6 +299,10 @@ def bench(
     if env_bench:
         say("NRD environment ...")
         env = nrd_environment(spec, runs_dir, envs, seconds * 3, dev, say=say)
+    members: dict[str, Any] | None = None
+    if env_bench and ensemble > 1:
+        say(f"NRD environment, one model and a {ensemble}-member ensemble (fresh weights) ...")
+        members = ensemble_cost(spec, runs_dir, envs, seconds * 3, dev, ensemble, say=say)
     backend: dict[str, dict[str, float]] = {}
     if backend_bench:
         say("backend ...")
@@ -282,6 +324,7 @@ def bench(
         "passes": rows,
         "streaming_speedup": speedups(rows),
         "env": env,
+        "ensemble": members,
         "backend": backend,
         "nrd_over_backend": ratios,
     }

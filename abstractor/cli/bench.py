@@ -44,6 +44,9 @@ def bench_command(
     env: Annotated[bool, typer.Option("--env/--no-env", help="Bench the NRD task environment.")] = True,
     backend: Annotated[bool, typer.Option("--backend/--no-backend", help="Bench the backend.")] = True,
     cuda_graph: Annotated[bool, typer.Option(help="Replay streaming steps as CUDA graphs (cuda).")] = False,
+    ensemble: Annotated[
+        int, typer.Option(min=0, help="Members of the ensemble measured beside one model (0 or 1: skip).")
+    ] = 5,
 ) -> None:
     """NRD throughput (streaming vs recompute, env steps/s) against the backend, in one run."""
     from abstractor.bench import bench
@@ -53,7 +56,7 @@ def bench_command(
     resolved = load_spec(spec, profile, override or [])
     result = bench(resolved, runs_dir, _ints(batch, "--batch"), _ints(context, "--context"), envs, seconds,
                    backend_seconds, device, dtype, say=lambda m: console.print(m, highlight=False),
-                   env_bench=env, backend_bench=backend, cuda_graph=cuda_graph)  # fmt: skip
+                   env_bench=env, backend_bench=backend, cuda_graph=cuda_graph, ensemble=ensemble)  # fmt: skip
     show(result)
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
@@ -99,3 +102,9 @@ def show(result: dict[str, Any]) -> None:
     mode = "streaming" if env["streaming"] else "recomputing"
     console.print(f"NRD env: {env['transitions_per_s']:,.0f} transitions/s x action repeat "
                   f"{env['action_repeat']} ({mode}, {weights} weights)", highlight=False)  # fmt: skip
+    members = result.get("ensemble")
+    if members:
+        single, ensemble = members["single"], members["ensemble"]
+        console.print(f"ensemble: {members['members']} members {ensemble['dynamics_steps_per_s']:,.0f} vs one model "
+                      f"{single['dynamics_steps_per_s']:,.0f} dynamics steps/s = {members['ratio']:.3f} "
+                      f"({members['ratio_to_ideal']:.2f} x the ideal 1/{members['members']})", highlight=False)  # fmt: skip

@@ -26,3 +26,9 @@ class Learner(abc.ABC):
     @abc.abstractmethod
     def export(self, checkpoint: Path, out_dir: Path) -> list[Path]:
         """Write deployable policies (ONNX, TorchScript) from `checkpoint`; returns their paths."""
+
+    def exploration_std(self, checkpoint: Path) -> Any:
+        """The standard deviation of the policy's exploration noise on its raw outputs at `checkpoint`
+        (a tensor of shape (n_actions,)), or None when the learner has none; `abstractor refine` drives
+        the simulator with it."""
+        return None

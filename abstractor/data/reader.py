@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -123,3 +124,46 @@ class Dataset:
 def open_dataset(path: str | Path, key: str | None = None) -> Dataset:
     """Open and validate a complete dataset (see `Dataset`)."""
     return Dataset(path, key)
+
+
+class CombinedDataset(Dataset):
+    """Several complete datasets of one catalog read as one: episode ids run on from part to part.
+
+    The first part is the base; `part[id]` says which part an episode comes from. Nothing is written.
+
+    Raises:
+        UsageError: the parts differ in signals, commands or sample period.
+    """
+
+    def __init__(self, parts: Sequence[Dataset]) -> None:
+        base = parts[0]
+        for other in parts[1:]:
+            if other.catalog.names != base.catalog.names or other.command_names != base.command_names:
+                raise UsageError(
+                    f"{other.path} records other signals than {base.path}; they cannot be combined"
+                )
+            if other.sample_dt != base.sample_dt:
+                raise UsageError(
+                    f"{other.path} is sampled every {other.sample_dt} s, {base.path} every {base.sample_dt} s"
+                )
+        self.parts = tuple(parts)
+        self.path = base.path
+        self.attrs = dict(base.attrs)
+        self.catalog = base.catalog
+        self.command_names = base.command_names
+        records: list[EpisodeRecord] = []
+        self._where: list[tuple[int, int]] = []
+        for k, part in enumerate(parts):
+            for record in part.episodes:
+                records.append(replace(record, id=len(records)))
+                self._where.append((k, record.id))
+        self.episodes = tuple(records)
+        self.part = np.array([k for k, _ in self._where], dtype=np.int64)
+
+    @property
+    def collection_key(self) -> str:
+        return "+".join(part.collection_key for part in self.parts)
+
+    def arrays(self, episode_id: int) -> tuple[zarr.Array, zarr.Array]:
+        k, local = self._where[episode_id]
+        return self.parts[k].arrays(local)

@@ -92,6 +92,8 @@ class WindowSampler:
         batch_size: Rows per batch.
         window: Transitions per row (the model's training context).
         seed: Seeds the generator; its state is `state()` / `set_state()` for resuming.
+        episode_weights: Multiplies each listed episode's chance of being drawn (default 1): an
+            episode is drawn in proportion to its valid window starts times its weight.
     """
 
     def __init__(
@@ -103,6 +105,7 @@ class WindowSampler:
         batch_size: int,
         window: int,
         seed: int,
+        episode_weights: Mapping[int, float] | None = None,
     ) -> None:
         self.cache, self.window = cache, window
         self.norm = norm.arrays()
@@ -120,6 +123,8 @@ class WindowSampler:
                     f"regime '{regime}' has no training episode longer than the window of {window} steps"
                 )
             starts = np.array([lengths[i] - window for i in ids], dtype=np.float64)
+            if episode_weights is not None:
+                starts *= np.array([episode_weights.get(int(i), 1.0) for i in ids], dtype=np.float64)
             self.ids[regime] = ids
             self.weights[regime] = starts / starts.sum()
 

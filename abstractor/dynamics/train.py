@@ -12,7 +12,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,7 +23,7 @@ import torch
 from abstractor.contracts.model import DynamicsModel
 from abstractor.data import collect
 from abstractor.data.metadata import collection_key
-from abstractor.data.reader import Dataset, open_dataset
+from abstractor.data.reader import CombinedDataset, Dataset, open_dataset
 from abstractor.dynamics.checkpoint import (
     CheckpointMeta,
     build_model,
@@ -106,14 +106,31 @@ class Prepared:
     eval_episodes: dict[str, EvalEpisodes]
     weights: torch.Tensor
     meta: CheckpointMeta
+    episode_weights: dict[int, float] | None = None
 
 
-def prepare(spec: AbstractionSpec, runs_dir: str | Path, out: Path | None = None) -> Prepared:
-    """Collect if needed, then resolve the projection, splits, statistics and held-out episodes."""
+def prepare(
+    spec: AbstractionSpec,
+    runs_dir: str | Path,
+    out: Path | None = None,
+    slices: Sequence[Path] = (),
+    mix: float = 0.5,
+) -> Prepared:
+    """Collect if needed, then resolve the projection, splits, statistics and held-out episodes.
+
+    Args:
+        out: The training directory; its ``normalization.json`` is reused when present (so a
+            fine-tuned model keeps its base model's statistics), else written there.
+        slices: More complete datasets of the same signals (`abstractor.refine` slices), trained on
+            beside the spec's own, never changing it: within each regime they get `mix` of the
+            draws, and validation takes as many of their episodes as of the base's.
+    """
     if spec.model is None:
         raise UsageError(f"spec '{spec.name}' has no model section to train")
     report = collect(spec, runs_dir)
-    dataset = open_dataset(report.path)
+    dataset: Dataset = open_dataset(report.path)
+    if slices:
+        dataset = CombinedDataset([dataset, *(open_dataset(path) for path in slices)])
     projection = Projection.from_spec(spec, dataset)
     available = set(dataset.regimes)
     regimes = tuple(spec.training.domain_mix) or tuple(r for r in spec.training_regimes if r in available)
@@ -141,10 +158,15 @@ def prepare(spec: AbstractionSpec, runs_dir: str | Path, out: Path | None = None
             f"the dataset has no validation episode of regime {names} to select checkpoints on; "
             "collect more episodes (collection.episodes) or raise collection.val_ratio"
         )
-    eval_episodes = {
-        r: load_episodes(cache, round_robin(dataset, r, spec.selection.episodes_per_regime))
-        for r in eval_regimes
-    }
+    count = spec.selection.episodes_per_regime
+    picked = {r: round_robin(dataset, r, count) for r in eval_regimes}
+    episode_weights = None
+    if isinstance(dataset, CombinedDataset):
+        base = {r: [i for i in ids if dataset.part[i] == 0] for r, ids in picked.items()}
+        extra = {r: [i for i in _val_ids(dataset, r) if dataset.part[i] > 0][:count] for r in eval_regimes}
+        picked = {r: base[r][:count] + extra[r] for r in eval_regimes}
+        episode_weights = slice_weights(dataset, train_ids, mix)
+    eval_episodes = {r: load_episodes(cache, ids) for r, ids in picked.items() if ids}
     t = spec.training
     weights = torch.from_numpy(
         channel_weights(
@@ -157,7 +179,26 @@ def prepare(spec: AbstractionSpec, runs_dir: str | Path, out: Path | None = None
                           dataset.collection_key, spec.model_dump_json(), epoch=-1,
                           ensemble=spec.model.ensemble)  # fmt: skip
     return Prepared(spec, dataset, projection, normalization, regimes, eval_regimes, cache, train_ids,
-                    eval_episodes, weights, meta)  # fmt: skip
+                    eval_episodes, weights, meta, episode_weights)  # fmt: skip
+
+
+def _val_ids(dataset: Dataset, regime: str) -> list[int]:
+    return [r.id for r in dataset.select(split="val", regime=regime)]
+
+
+def slice_weights(dataset: CombinedDataset, train_ids: dict[str, list[int]], mix: float) -> dict[int, float]:
+    """Per-episode draw weights giving the slices `mix` of each regime's windows (by length otherwise)."""
+    lengths = {record.id: record.length for record in dataset.episodes}
+    weights: dict[int, float] = {}
+    for ids in train_ids.values():
+        groups = [[i for i in ids if dataset.part[i] == 0], [i for i in ids if dataset.part[i] > 0]]
+        if not groups[1]:
+            continue
+        for group, share in zip(groups, (1.0 - mix, mix), strict=True):
+            total = sum(lengths[i] for i in group)
+            for i in group:
+                weights[i] = share / total * len(ids) if total else 0.0
+    return weights
 
 
 def member_episodes(
@@ -219,6 +260,23 @@ def train(
     out = train_dir(spec, runs_dir)
     out.mkdir(parents=True, exist_ok=True)
     prep = prepare(spec, runs_dir, out)
+    fit(spec, prep, out, progress)
+    return out
+
+
+def fit(
+    spec: AbstractionSpec,
+    prep: Prepared,
+    out: Path,
+    progress: Callable[[str, int, int, dict[str, float]], None] | None = None,
+    init: dict[str, torch.Tensor] | None = None,
+) -> None:
+    """Train (or resume) into `out`: checkpoints, metrics and selection (see the module docstring).
+
+    Args:
+        prep: The data (`prepare`); `prep.episode_weights` scales how often each episode is sampled.
+        init: Weights to start from (fine-tuning) instead of a fresh initialization; ignored on resume.
+    """
     t = spec.training
     torch.manual_seed(t.seed)
     assert spec.model is not None
@@ -227,12 +285,21 @@ def train(
                         seed=t.seed if members > 1 else None)  # fmt: skip
     if members > 1:
         torch.manual_seed(t.seed)  # noise and dropout draws as a single model's
+    if init is not None:
+        model.load_state_dict(init)
     parts = list(model.members) if isinstance(model, Ensemble) else [model]
     optimizer = optimizer_for(model, spec)
     mix = t.domain_mix or {r: 1 / len(prep.regimes) for r in prep.regimes}
     samplers = [
         WindowSampler(
-            prep.cache, prep.normalization, ids, mix, t.batch_size, model.context_length, t.seed + i
+            prep.cache,
+            prep.normalization,
+            ids,
+            mix,
+            t.batch_size,
+            model.context_length,
+            t.seed + i,
+            prep.episode_weights,
         )
         for i, ids in enumerate(member_episodes(prep.train_ids, members, spec.model.bootstrap, t.seed))
     ]
@@ -310,7 +377,6 @@ def train(
                 {"score": record["score"], "val_loss": record["val_loss"]},
             )
     _select(out, history)
-    return out
 
 
 def _validate(

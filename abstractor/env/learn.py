@@ -19,7 +19,7 @@ import torch
 from abstractor import registry as reg
 from abstractor.contracts.learner import Learner
 from abstractor.contracts.model import DynamicsModel
-from abstractor.dynamics.checkpoint import load_model
+from abstractor.dynamics.checkpoint import CheckpointMeta, load_model
 from abstractor.dynamics.projection import Normalization
 from abstractor.dynamics.streaming import Mode
 from abstractor.dynamics.train import (
@@ -153,7 +153,29 @@ def learn(
     if (out / "done.json").is_file():
         return out
     prep = prepare(spec, runs_dir, nrd)
-    model, meta = load_model(selected_checkpoint(nrd), prep.meta)
+    return learn_in(spec, prep, selected_checkpoint(nrd), out, say)
+
+
+def learn_in(
+    spec: AbstractionSpec,
+    prep: Prepared,
+    checkpoint: Path,
+    out: Path,
+    say: Callable[[str], None] | None = None,
+    expected: CheckpointMeta | None = None,
+) -> Path:
+    """Train the policy of `spec` inside the NRD `checkpoint` into `out` (resumed; done when
+    ``done.json`` exists); references from `prep`'s dataset.
+
+    Args:
+        expected: What the checkpoint must match (default `prep.meta`; a refined NRD was trained on
+            more data than `prep`'s).
+    """
+    assert spec.learner is not None
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / "done.json").is_file():
+        return out
+    model, meta = load_model(checkpoint, expected or prep.meta)
     env, segments = nrd_env(spec, prep, model, meta.normalization, spec.learner.num_envs)
     (out / "references.json").write_text(
         json.dumps([{"regime": s.regime, "source": s.source} for s in segments])

@@ -301,6 +301,35 @@ class Transfer(StrictModel):
     seed: int = Field(default=12345, description="Seed of the evaluation battery.")
 
 
+class Refine(StrictModel):
+    """`abstractor refine`: rounds of simulator episodes under the current policy, added to the NRD's data."""
+
+    rounds: PositiveInt = Field(
+        default=3, description="Rounds run by `abstractor refine` unless --rounds says."
+    )
+    episodes_per_regime: PositiveInt = Field(
+        default=20, description="Simulator episodes per training regime per round (one per reference start)."
+    )
+    mix: Fraction = Field(
+        default=0.5,
+        description="Fraction of each regime's training windows drawn from the slices of earlier rounds.",
+    )
+    epochs: PositiveInt | None = Field(
+        default=None, description="NRD epochs per round (default: training.epochs)."
+    )
+    finetune: bool = Field(
+        default=True, description="Start each round's NRD from the previous round's; false: train it afresh."
+    )
+    noise: Annotated[float, Field(ge=0)] = Field(
+        default=1.0,
+        description="Scale of the learner's exploration noise in the simulator episodes (0: none).",
+    )
+    seed: int = Field(
+        default=1000,
+        description="Seed of the round's reference starts (round r: seed + r); never transfer.seed.",
+    )
+
+
 class SearchOption(StrictModel):
     """One option of an alternative: how a candidate that takes it differs from the spec."""
 
@@ -441,6 +470,9 @@ class AbstractionSpec(StrictModel):
     shield: ShieldSection | None = Field(default=None, description="A safety filter on actions.")
     learner: LearnerSection | None = Field(default=None, description="The policy learner.")
     transfer: Transfer = Field(default_factory=Transfer, description="Closed-loop transfer evaluation.")
+    refine: Refine = Field(
+        default_factory=Refine, description="On-policy refinement rounds (`abstractor refine`)."
+    )
     search: Search | None = Field(default=None, description="Candidate abstractions for `abstractor search`.")
     profiles: dict[Identifier, dict[str, Any]] = Field(
         default_factory=dict,

@@ -332,6 +332,14 @@ class RslRlPPO(Learner):
         assert final.is_file(), f"rsl-rl did not write {final}"
         return final
 
+    def exploration_std(self, checkpoint: Path) -> torch.Tensor | None:
+        """The Gaussian action noise of the actor at `checkpoint` (its `std_param`, or exp of `log_std_param`)."""
+        state = load_checkpoint(checkpoint)["actor_state_dict"]
+        for key, value in state.items():
+            if key.endswith("std_param"):
+                return value.exp() if key.endswith("log_std_param") else value.abs()
+        return None
+
     def export(self, checkpoint: Path, out_dir: Path) -> list[Path]:
         """Write the deterministic policy of `checkpoint`: TorchScript `policy.pt` and ONNX `policy.onnx`.
 
