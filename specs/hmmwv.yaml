@@ -123,6 +123,7 @@ profiles:
       references_per_regime: 2
       params: {iterations: 2, num_steps_per_env: 8, actor_hidden: [32], critic_hidden: [32], num_mini_batches: 2}
     transfer: {references_per_regime: 2}
+    refine: {episodes_per_regime: 2, epochs: 1}
     search: {history: [8, 4], n_trials: 4}
   paper_rules:
     # The paper's rules at the default sizes: an episode ends at 1 m position error (the paper's text;

@@ -12,7 +12,7 @@ if not os.environ.get("DISPLAY"):
 import typer
 
 from abstractor import __version__
-from abstractor.cli import bench, collect, plugins, policy, probe, search, spec, train
+from abstractor.cli import bench, collect, plugins, policy, probe, refine, search, spec, train
 from abstractor.cli.common import state
 from abstractor.cli.render import render
 
@@ -34,6 +34,7 @@ app.command("run")(policy.run_command)
 app.command("bench")(bench.bench_command)
 app.command("search")(search.search_command)
 app.command("probe")(probe.probe_command)
+app.command("refine")(refine.refine_command)
 
 
 def _version(value: bool) -> None:

@@ -1,0 +1,496 @@
+"""`abstractor refine`: on-policy refinement of the NRD where the policy goes.
+
+Round r (1-based) starts from the policy and NRD of round r − 1 (round 0: the spec's own pipeline):
+
+1. **slice** — the policy, with its learner's exploration noise × `refine.noise`, drives the simulator
+   (one process per regime, up to `collection.workers`) from `refine.episodes_per_regime` fresh
+   rest-start references per training regime (seed
+   `refine.seed + r`, never the transfer battery's seed, never a held-out regime); every episode is
+   recorded from the simulator's reset into its own dataset (`round-r/slice/dataset.zarr`, split
+   by `collection.val_ratio`). The base dataset is never written. With `control`, the slice is the
+   same number of episodes from the spec's ordinary excitation instead (the control run).
+2. **nrd** — the NRD is fine-tuned from round r − 1's (or retrained) on the base data plus every slice
+   so far, the slices drawing `refine.mix` of each regime's windows, for `refine.epochs`; the base's
+   normalization is kept; selection scores validation episodes of the base and of the slices.
+3. **policy** — the spec's learner trains a policy in the new NRD (the spec's task and learner, unchanged).
+4. **transfer** — the spec's transfer batteries in the simulator.
+
+Each round's ``round.json`` (written last) holds its transfer summary, the open-loop err/dist of the NRD
+before and after on the slice's own trajectories (the error the policy met), and, for an ensemble, the
+per-regime Spearman correlation between the members' disagreement and the real one-step error on them.
+A round with a ``round.json`` is reused; an interrupted round resumes stage by stage.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from abstractor import registry as reg
+from abstractor.contracts.backend import Backend, Simulation, StepInfo
+from abstractor.contracts.learner import Learner
+from abstractor.data.dataset import DatasetWriter, EpisodeRecord
+from abstractor.data.episodes import EpisodeRunner, val_ranks
+from abstractor.data.reader import Dataset, open_dataset
+from abstractor.dynamics.checkpoint import load_model
+from abstractor.dynamics.ensemble import Ensemble, disagreement
+from abstractor.dynamics.evaluate import evaluate_rollouts, load_episodes
+from abstractor.dynamics.sampler import EpisodeCache, make_tokens
+from abstractor.dynamics.train import fit, prepare, selected_checkpoint, train_dir
+from abstractor.env.backend_provider import BackendProvider
+from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
+from abstractor.env.learn import history_length, learn, learn_in, learn_key, reference_length
+from abstractor.env.references import record_references
+from abstractor.env.task_env import TaskEnv
+from abstractor.env.transfer import load_policy, transfer
+from abstractor.errors import UsageError
+from abstractor.registry import validate_params
+from abstractor.runs import run_dir, stage_key
+from abstractor.spec import AbstractionSpec
+
+Say = Callable[[str], None]
+
+
+def _quiet(_: str) -> None:
+    pass
+
+
+def refine_key(spec: AbstractionSpec, control: bool = False) -> str:
+    """The refinement's key: its settings, the transfer battery, the base policy's key, and the mode."""
+    return stage_key(spec, ("refine", "transfer"), exclude=("refine.rounds",),
+                     extra={"upstream": learn_key(spec), "control": control})  # fmt: skip
+
+
+def refine_dir(spec: AbstractionSpec, runs_dir: str | Path, control: bool = False) -> Path:
+    name = "refine-control" if control else "refine"
+    return run_dir(spec, runs_dir) / f"{name}-{refine_key(spec, control)}"
+
+
+class _Recording(Simulation):
+    """A simulation that keeps every sample it reads after a reset or a step, and every command."""
+
+    def __init__(self, inner: Simulation) -> None:
+        self.inner = inner
+        self.rows: list[np.ndarray] = []
+        self.commands: list[np.ndarray] = []
+        self.terminated = False
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.rows, self.commands = [np.asarray(self.inner.read(), dtype=np.float64).copy()], []
+
+    def step(self, command: np.ndarray) -> StepInfo:
+        info = self.inner.step(command)
+        if not info.unstable:
+            self.commands.append(np.asarray(command, dtype=np.float64).copy())
+            self.rows.append(np.asarray(self.inner.read(), dtype=np.float64).copy())
+        self.terminated |= bool(info.terminated)
+        return info
+
+    def read(self) -> np.ndarray:
+        return self.inner.read()
+
+    def render(self, width: int = 640, height: int = 480) -> np.ndarray:
+        return self.inner.render(width, height)
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def episode(self) -> tuple[np.ndarray, np.ndarray]:
+        """signals (T, n_signals) and commands (T, n_commands): command t follows sample t."""
+        signals = np.stack(self.rows)
+        commands = np.stack([*self.commands, self.commands[-1]]) if self.commands else None
+        assert commands is not None
+        return signals, commands[: len(signals)]
+
+
+def _recording(inner: Backend) -> Backend:
+    """A backend like `inner` whose simulations record themselves (`made`, in creation order)."""
+    kind = type(
+        f"Recording{type(inner).__name__}", (_RecordingBackend,), {"regime_params": inner.regime_params}
+    )
+    backend: Backend = kind(inner)
+    return backend
+
+
+class _RecordingBackend(Backend):
+    """Wraps a backend so that every simulation it makes records itself (in creation order)."""
+
+    def __init__(self, inner: Backend) -> None:
+        self.inner = inner
+        self.made: list[_Recording] = []
+
+    def catalog(self) -> Any:
+        return self.inner.catalog()
+
+    def make(self, regime: Any, seed: int, sample_dt: float) -> Simulation:
+        sim = _Recording(self.inner.make(regime, seed, sample_dt))
+        self.made.append(sim)
+        return sim
+
+
+def policy_episodes(
+    spec: AbstractionSpec, projection: Any, model_context: int, policy_dir: Path, regimes: Sequence[str],
+    count: int, seed: int, noise: float,
+) -> list[tuple[str, int, np.ndarray, np.ndarray, bool]]:  # fmt: skip
+    """The policy in the simulator from `count` fresh rest-start references per regime, with noise.
+
+    Returns:
+        Per episode: regime, scene seed, signals (T, n_signals), commands (T, n_commands), whether the
+        simulator ended it early; recorded from the simulation's reset (the warm-start replay included).
+    """
+    inner = build_backend(spec)
+    derived = derived_plugins(spec, projection)
+    history = history_length(spec, model_context)
+    length = reference_length(spec)
+    segments = [s for r in regimes for s in record_references(spec, inner, projection, derived, r, count, length,
+                                                             history, seed)]  # fmt: skip
+    backend = _recording(inner)
+    assert isinstance(backend, _RecordingBackend)
+    provider = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), len(segments))
+    task = build_task(spec, provider.layout, segments, len(segments), {"evaluation": True, "seed": seed})
+    env = TaskEnv(task, provider, build_shield(spec), auto_reset=False)
+    sims = backend.made[-len(segments) :]  # the reset of every env, in env order
+    policy = load_policy(policy_dir)
+    std = _exploration_std(spec, policy_dir)
+    if std is not None:
+        std = std * noise
+    generator = torch.Generator().manual_seed(seed)
+    active = torch.ones(env.num_envs, dtype=torch.bool)
+    obs = env.obs.clone()
+    with torch.no_grad():
+        for _ in range(env.max_episode_length + 1):
+            if not active.any():
+                break
+            raw = policy(obs.float())
+            if std is not None:
+                raw = raw + std * torch.randn(raw.shape, generator=generator)
+            obs, _, terminated, truncated, _ = env.step(raw)
+            active &= ~(terminated | truncated)
+    provider.close()
+    out = []
+    for segment, sim in zip(segments, sims, strict=True):
+        signals, commands = sim.episode()
+        out.append((segment.regime, segment.seed, signals, commands, sim.terminated))
+    return out
+
+
+def _policy_job(job: tuple[Any, ...]) -> list[tuple[str, int, np.ndarray, np.ndarray, bool]]:
+    torch.set_num_threads(1)
+    return policy_episodes(*job)
+
+
+def _fan_out(
+    jobs: Sequence[tuple[Any, ...]], workers: int
+) -> list[list[tuple[str, int, np.ndarray, np.ndarray, bool]]]:
+    """`policy_episodes` of every job (one per regime: the same data however many workers run them),
+    over up to `workers` spawned processes."""
+    if workers < 2 or len(jobs) < 2:
+        return [policy_episodes(*job) for job in jobs]
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
+        return list(pool.map(_policy_job, jobs))
+
+
+def _exploration_std(spec: AbstractionSpec, policy_dir: Path) -> torch.Tensor | None:
+    assert spec.learner is not None
+    done = json.loads((policy_dir / "done.json").read_text())
+    info = reg.learners.get(spec.learner.plugin)
+    learner: Learner = info.obj(validate_params(info.params, spec.learner.params))
+    std = learner.exploration_std(Path(done["checkpoint"]))
+    return None if std is None else torch.as_tensor(std, dtype=torch.float32).flatten()
+
+
+def _excitation_episodes(
+    spec: AbstractionSpec, regimes: Sequence[str], count: int, round_index: int
+) -> list[tuple[str, int, np.ndarray, np.ndarray, bool]]:
+    """The control slice: `count` more episodes per regime from the spec's ordinary excitation."""
+    runner = EpisodeRunner(spec)
+    out = []
+    for k, regime in enumerate(regimes):
+        for i in range(count):
+            episode_id = 1_000_000 * round_index + 10_000 * k + i  # seeds no collected episode has
+            result = runner.run(episode_id, regime)
+            out.append((regime, result.seed, result.signals, result.commands, bool(result.terminated)))
+    return out
+
+
+def write_slice(path: Path, base: Dataset, episodes: Sequence[tuple[str, int, np.ndarray, np.ndarray, bool]],
+                key: str, family: str, val_ratio: float) -> None:  # fmt: skip
+    """Write `episodes` as a complete dataset of the base's signals at `path` (atomically)."""
+    if path.exists():
+        shutil.rmtree(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer = DatasetWriter(path)
+    writer.clear_partial()
+    attrs = {**base.attrs, "collection_key": key, "complete": False, "episodes": 0}
+    writer.create(attrs)
+    records: list[EpisodeRecord] = []
+    by_regime: dict[str, list[int]] = {}
+    for i, (regime, *_rest) in enumerate(episodes):
+        by_regime.setdefault(regime, []).append(i)
+    for regime, members in by_regime.items():
+        val = val_ranks(len(members), val_ratio)
+        for rank, i in enumerate(members):
+            _, seed, signals, commands, terminated = episodes[i]
+            record = EpisodeRecord(len(records), regime, "val" if rank in val else "train", family,
+                                   len(signals), int(seed), 0, terminated)  # fmt: skip
+            writer.write_episode(record, signals, commands, {})
+            records.append(record)
+    regimes = sorted(by_regime)
+    writer.finish(records, {**attrs, "complete": True, "episodes": len(records), "regimes": regimes})
+
+
+def _episodes_of(dataset: Dataset, projection: Any, split: str | None = None) -> dict[str, Any]:
+    cache = EpisodeCache(dataset, projection)
+    return {
+        r: load_episodes(cache, [e.id for e in dataset.select(split=split, regime=r)])
+        for r in dataset.regimes
+        if dataset.select(split=split, regime=r)
+    }
+
+
+def trajectory_errors(spec: AbstractionSpec, checkpoint: Path, dataset: Dataset) -> dict[str, Any]:
+    """Open-loop err/dist of `checkpoint` on every episode of `dataset` (per regime and horizon), and
+    with an ensemble the Spearman correlation of its disagreement with its real one-step error."""
+    model, meta = load_model(checkpoint)
+    episodes = _episodes_of(dataset, meta.projection)
+    report, _ = evaluate_rollouts(spec, model, meta.projection, meta.normalization, episodes)
+    out: dict[str, Any] = {
+        "err_per_distance": {
+            r: {str(h): v for h, v in d.items()} for r, d in report.err_per_distance.items()
+        },
+        "spearman": None,
+    }
+    if isinstance(model, Ensemble):
+        out["spearman"] = calibration(model, meta, dataset, episodes)
+    return out
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    ranks = np.empty(len(x))
+    ranks[np.argsort(x, kind="stable")] = np.arange(len(x))
+    return ranks
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation (ties broken by order)."""
+    if len(a) < 3:
+        return float("nan")
+    return float(np.corrcoef(_ranks(a), _ranks(b))[0, 1])
+
+
+@torch.no_grad()
+def calibration(model: Ensemble, meta: Any, dataset: Dataset, episodes: dict[str, Any]) -> dict[str, float]:
+    """Per regime: Spearman(disagreement, real one-step error) over every teacher-forced position."""
+    stats = meta.normalization.arrays()
+    window = model.context_length
+    out = {}
+    for regime, ep in episodes.items():
+        spread, error = [], []
+        for k in range(len(ep.ids)):
+            n = int(ep.length[k])
+            z, a = ep.z[k, :n].numpy(), ep.a[k, :n].numpy()
+            for start in range(0, n - window, window):
+                tokens = make_tokens(z[start : start + window], a[start : start + window],
+                                     meta.projection.context_codes[regime], stats)  # fmt: skip
+                target = (
+                    z[start + 1 : start + window + 1] - z[start : start + window] - stats["delta_mean"]
+                ) / stats["delta_std"]
+                outputs = model.member_outputs(torch.from_numpy(tokens)[None])[:, 0]
+                spread.append(disagreement(outputs).numpy())
+                diff = outputs.mean(0).numpy() - target
+                error.append(np.sqrt((diff**2).mean(-1)))
+        if spread:
+            out[regime] = spearman(np.concatenate(spread), np.concatenate(error))
+    return out
+
+
+def _summary(path: Path) -> dict[str, Any]:
+    data = json.loads(path.read_text())
+    return {name: battery["summary"] for name, battery in data["batteries"].items()}
+
+
+def refine(
+    spec: AbstractionSpec,
+    runs_dir: str | Path = "runs",
+    rounds: int | None = None,
+    control: bool = False,
+    say: Say = _quiet,
+) -> Path:
+    """Run (or resume) the refinement rounds of `spec`; returns ``refine.json`` (every round's summary)."""
+    if spec.task is None or spec.learner is None or spec.model is None or spec.collection is None:
+        raise UsageError(f"spec '{spec.name}' needs collection, model, task and learner sections to refine")
+    settings = spec.refine
+    if settings.seed == spec.transfer.seed:
+        raise UsageError(
+            f"refine.seed equals transfer.seed ({spec.transfer.seed}): refinement must not drive the "
+            "simulator from the evaluation references"
+        )
+    rounds = rounds or settings.rounds
+    started = time.perf_counter()
+    base_policy = learn(spec, runs_dir)
+    base_nrd = train_dir(spec, runs_dir)
+    base_prep = prepare(spec, runs_dir, base_nrd)
+    base_transfer = transfer(spec, runs_dir)
+    out = refine_dir(spec, runs_dir, control)
+    out.mkdir(parents=True, exist_ok=True)
+    regimes = base_prep.regimes
+    say(f"refine {'(control) ' if control else ''}{spec.name}: {rounds} round(s), "
+        f"{settings.episodes_per_regime} episodes per regime ({', '.join(regimes)}) each, into {out}")  # fmt: skip
+    summary: list[dict[str, Any]] = [{"round": 0, "policy": str(base_policy), "nrd": str(selected_checkpoint(base_nrd)),
+                                      "transfer": _summary(base_transfer), "wall_s": time.perf_counter() - started}]  # fmt: skip
+    policy_dir, checkpoint = base_policy, selected_checkpoint(base_nrd)
+    slices: list[Path] = []
+    epochs = settings.epochs or spec.training.epochs
+    round_spec = spec.model_copy(update={"training": spec.training.model_copy(
+        update={"epochs": epochs, "warmup_steps": spec.training.warmup_steps if not settings.finetune else 0})})  # fmt: skip
+    for r in range(1, rounds + 1):
+        rdir = out / f"round-{r}"
+        done = rdir / "round.json"
+        slice_path = rdir / "slice" / "dataset.zarr"
+        if done.is_file():
+            record = json.loads(done.read_text())
+            slices.append(slice_path)
+            policy_dir, checkpoint = Path(record["policy"]), Path(record["nrd"])
+            summary.append(record)
+            say(_line(record))
+            continue
+        t0 = time.perf_counter()
+        wall: dict[str, float] = {}
+        try:
+            open_dataset(slice_path)
+        except UsageError:
+            say(f"round {r}: {'excitation' if control else 'policy'} episodes in the simulator ...")
+            if control:
+                episodes = _excitation_episodes(spec, regimes, settings.episodes_per_regime, r)
+            else:
+                jobs = [(spec, base_prep.projection, _context(checkpoint), policy_dir, (regime,),
+                         settings.episodes_per_regime, settings.seed + r, settings.noise) for regime in regimes]  # fmt: skip
+                episodes = [e for chunk in _fan_out(jobs, spec.collection.workers) for e in chunk]
+            key = f"{base_prep.dataset.collection_key}/{refine_key(spec, control)}/round-{r}"
+            write_slice(slice_path, base_prep.dataset, episodes, key, "control" if control else "policy",
+                        spec.collection.val_ratio)  # fmt: skip
+        wall["slice_s"] = time.perf_counter() - t0
+        slices.append(slice_path)
+        fresh = open_dataset(slice_path)
+        t1 = time.perf_counter()
+        before = trajectory_errors(spec, checkpoint, fresh)
+        nrd_dir = rdir / "nrd"
+        nrd_dir.mkdir(parents=True, exist_ok=True)
+        if not (nrd_dir / "normalization.json").is_file():
+            shutil.copyfile(base_nrd / "normalization.json", nrd_dir / "normalization.json")
+        prep = prepare(round_spec, runs_dir, nrd_dir, slices, settings.mix)
+        if not (nrd_dir / "selection.json").is_file():
+            say(f"round {r}: NRD on the base data and {len(slices)} slice(s), {epochs} epochs ...")
+            init = None
+            if settings.finetune:
+                previous, _ = load_model(checkpoint)
+                init = previous.state_dict()
+            fit(round_spec, prep, nrd_dir, init=init)
+        new_checkpoint = selected_checkpoint(nrd_dir)
+        after = trajectory_errors(spec, new_checkpoint, fresh)
+        wall["nrd_s"] = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        say(f"round {r}: policy in the refined NRD ...")
+        new_policy = learn_in(spec, base_prep, new_checkpoint, rdir / "policy", say, expected=prep.meta)
+        wall["learn_s"] = time.perf_counter() - t2
+        t3 = time.perf_counter()
+        say(f"round {r}: transfer ...")
+        result = transfer(spec, runs_dir, new_policy)
+        wall["transfer_s"] = time.perf_counter() - t3
+        record = {
+            "round": r, "control": control, "policy_in": str(policy_dir), "policy": str(new_policy),
+            "nrd_in": str(checkpoint), "nrd": str(new_checkpoint), "slice": str(slice_path),
+            "slice_episodes": {reg_: len(fresh.select(regime=reg_)) for reg_ in fresh.regimes},
+            "before": before, "after": after, "transfer": _summary(result),
+            "wall_s": {**wall, "total_s": time.perf_counter() - t0},
+        }  # fmt: skip
+        tmp = done.with_name(done.name + ".tmp")
+        tmp.write_text(json.dumps(record, indent=2))
+        os.replace(tmp, done)
+        summary.append(record)
+        say(_line(record))
+        policy_dir, checkpoint = new_policy, new_checkpoint
+    path = out / "refine.json"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"spec": spec.name, "control": control, "rounds": summary}, indent=2))
+    os.replace(tmp, path)
+    write_round_report(out, spec.name, control, summary)
+    return path
+
+
+TRANSFER_COLUMNS = ("median_xy_rmse", "completed", "completed_paper", "successes", "successes_paper")
+"""Transfer summary columns shown per round, where the task reports them."""
+
+
+def round_rows(rounds: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
+    """One row per round: the first battery's transfer columns per group, the slice's err/dist at the
+    longest horizon before and after the round's NRD, the Spearman calibration, and the wall time."""
+    rows: list[dict[str, Any]] = []
+    columns: list[str] = ["round"]
+    for record in rounds:
+        row: dict[str, Any] = {"round": record["round"]}
+        battery = next(iter(record["transfer"].values()))
+        for group, values in battery.items():
+            for column in TRANSFER_COLUMNS:
+                if column in values:
+                    row[f"{group} {column}"] = values[column]
+        for label in ("before", "after"):
+            for regime, by_horizon in ((record.get(label) or {}).get("err_per_distance") or {}).items():
+                if by_horizon:
+                    horizon, value = max(by_horizon.items(), key=lambda kv: float(kv[0]))
+                    row[f"{regime} err/dist {horizon} s {label}"] = value
+        for regime, rho in ((record.get("before") or {}).get("spearman") or {}).items():
+            row[f"{regime} Spearman"] = rho
+        wall = record["wall_s"]
+        row["wall s"] = wall["total_s"] if isinstance(wall, dict) else wall
+        rows.append(row)
+        columns += [c for c in row if c not in columns]
+    columns.remove("wall s")
+    return rows, [*columns, "wall s"]
+
+
+def write_round_report(path: Path, spec_name: str, control: bool, rounds: Sequence[dict[str, Any]]) -> Path:
+    """``report.html`` in the refinement's directory `path`: the per-round table."""
+    from abstractor.report.html import table_html, write_report
+
+    rows, columns = round_rows(rounds)
+    title = f"{spec_name}: refinement{' (control)' if control else ''}"
+    body = table_html(rows, columns) + (
+        "<p>Transfer: the task's first battery. err/dist: open-loop, on the round's slice (the policy's "
+        "own simulator episodes), by the NRD the policy was trained in (before) and the round's NRD "
+        "(after). Spearman: members' disagreement against the real one-step error on the slice.</p>"
+    )
+    return write_report(path, title, [("Rounds", body, [])])
+
+
+def _context(checkpoint: Path) -> int:
+    model, _ = load_model(checkpoint)
+    return model.context_length
+
+
+def _line(record: dict[str, Any]) -> str:
+    """One printed line per round: calibration and the slice's err/dist before and after."""
+    parts: list[str] = []
+    rho = record["before"].get("spearman")
+    if rho:
+        parts.append("Spearman(disagreement, one-step error) " +
+                     ", ".join(f"{r} {v:.2f}" for r, v in rho.items()))  # fmt: skip
+    for label in ("before", "after"):
+        errs = record[label]["err_per_distance"]
+        cells = [
+            f"{r} {100 * max(d.items(), key=lambda kv: float(kv[0]))[1]:.1f} %" for r, d in errs.items() if d
+        ]
+        parts.append(f"err/dist on the policy's own episodes {label}: {', '.join(cells)}")
+    return f"round {record['round']}: " + "; ".join(parts)

@@ -1,0 +1,125 @@
+"""`abstractor refine` at the HMMWV smoke profile, one round, on a copy of the session's smoke run: the
+policy's simulator episodes become a slice written once, the base dataset is never touched, the NRD is
+fine-tuned on both, a policy is re-learned and transferred, and the round is reused on a rerun."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from abstractor.cli.main import app
+from abstractor.data.reader import CombinedDataset, open_dataset
+from abstractor.refine import refine_dir, spearman
+from abstractor.spec import load_spec
+from tests.conftest import ROOT
+
+HMMWV = ROOT / "specs" / "hmmwv.yaml"
+
+
+def tree_digest(path: Path) -> str:
+    """Hash of every file's relative path, size and bytes under `path`."""
+    digest = hashlib.sha256()
+    for file in sorted(p for p in path.rglob("*") if p.is_file()):
+        digest.update(str(file.relative_to(path)).encode())
+        digest.update(file.read_bytes())
+    return digest.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def refined(
+    hmmwv_smoke_run: tuple[Path, str], tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, str, str]:
+    """A copy of the smoke run refined for one round: (runs dir, CLI output, base dataset digest before)."""
+    source, _ = hmmwv_smoke_run
+    runs = tmp_path_factory.mktemp("refine-runs")
+    shutil.copytree(source, runs, dirs_exist_ok=True)
+    base = next((runs / "hmmwv").glob("data-*")) / "dataset.zarr"
+    before = tree_digest(base)
+    result = CliRunner().invoke(
+        app, ["refine", str(HMMWV), "-p", "smoke", "--runs-dir", str(runs), "--rounds", "1"]
+    )
+    assert result.exit_code == 0, result.output
+    return runs, result.output, before
+
+
+def test_a_round_adds_the_policys_simulator_episodes_as_a_slice(refined: tuple[Path, str, str]) -> None:
+    runs, output, before = refined
+    spec = load_spec(HMMWV, "smoke")
+    out = refine_dir(spec, runs)
+    record = json.loads((out / "round-1" / "round.json").read_text())
+    slice_data = open_dataset(out / "round-1" / "slice" / "dataset.zarr")
+    # The training regimes only (bumpy is held out), refine.episodes_per_regime each, both splits.
+    assert slice_data.regimes == ("flat", "soft")
+    assert {r: len(slice_data.select(regime=r)) for r in slice_data.regimes} == {"flat": 2, "soft": 2}
+    assert {e.family for e in slice_data.episodes} == {"policy"}
+    assert {e.split for e in slice_data.episodes} == {"train", "val"}
+    base = open_dataset(next((runs / "hmmwv").glob("data-*")) / "dataset.zarr")
+    assert slice_data.catalog.names == base.catalog.names
+    # Real simulator episodes driven by the policy: the chassis moves and the commands vary.
+    signals, commands = slice_data.episode(0)
+    assert len(signals) > 50 and np.isfinite(signals).all()
+    assert np.ptp(commands, axis=0).max() > 0.01
+    x = slice_data.catalog.index("chassis.pos.x")
+    assert abs(signals[-1, x] - signals[0, x]) > 0.05
+    # The base dataset is untouched; the round's NRD was trained on both.
+    assert tree_digest(base.path) == before
+    assert record["slice_episodes"] == {"flat": 2, "soft": 2}
+    assert Path(record["nrd"]).is_file() and Path(record["policy"], "policy.pt").is_file()
+    metrics = [
+        json.loads(line) for line in (out / "round-1" / "nrd" / "metrics.jsonl").read_text().splitlines()
+    ]
+    assert len(metrics) == spec.refine.epochs
+    for label in ("before", "after"):
+        assert set(record[label]["err_per_distance"]) == {"flat", "soft"}
+    assert set(record["transfer"]) >= {"references"} and "flat" in record["transfer"]["references"]
+    summary = json.loads((out / "refine.json").read_text())
+    assert [r["round"] for r in summary["rounds"]] == [0, 1]
+    assert "round 1:" in output and "err/dist on the policy's own episodes" in output
+
+
+def test_the_combined_data_holds_base_and_slice_and_scores_both(refined: tuple[Path, str, str]) -> None:
+    runs, _, _ = refined
+    spec = load_spec(HMMWV, "smoke")
+    out = refine_dir(spec, runs)
+    base = open_dataset(next((runs / "hmmwv").glob("data-*")) / "dataset.zarr")
+    part = open_dataset(out / "round-1" / "slice" / "dataset.zarr")
+    combined = CombinedDataset([base, part])
+    assert len(combined) == len(base) + len(part)
+    last = len(base)
+    assert combined.part[last] == 1 and combined.part[last - 1] == 0
+    np.testing.assert_array_equal(combined.episode(last)[0], part.episode(0)[0])
+    np.testing.assert_array_equal(combined.episode(0)[0], base.episode(0)[0])
+
+
+def test_a_rerun_reuses_the_round_and_collects_nothing(refined: tuple[Path, str, str]) -> None:
+    runs, _, _ = refined
+    spec = load_spec(HMMWV, "smoke")
+    slice_path = refine_dir(spec, runs) / "round-1" / "slice" / "dataset.zarr"
+    digest = tree_digest(slice_path)
+    result = CliRunner().invoke(
+        app, ["refine", str(HMMWV), "-p", "smoke", "--runs-dir", str(runs), "--rounds", "1"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "policy episodes in the simulator" not in result.output
+    assert tree_digest(slice_path) == digest
+
+
+def test_refine_refuses_the_evaluation_seed_in_one_sentence(refined: tuple[Path, str, str]) -> None:
+    runs, _, _ = refined
+    result = CliRunner().invoke(
+        app, ["refine", str(HMMWV), "-p", "smoke", "--runs-dir", str(runs), "-o", "refine.seed=12345"]
+    )
+    assert result.exit_code != 0
+    assert "must not drive the simulator from the evaluation references" in result.output
+
+
+def test_spearman() -> None:
+    a = np.arange(10.0)
+    assert spearman(a, a**3) == pytest.approx(1.0)
+    assert spearman(a, -a) == pytest.approx(-1.0)
