@@ -77,25 +77,6 @@ def _drop(node: dict[str, Any], path: Sequence[str]) -> None:
             _drop(node[key], path[1:])
 
 
-NEUTRAL_DEFAULTS: dict[str, Any] = {
-    "model.ensemble": 1,
-    "model.bootstrap": False,
-    "learner.uncertainty": None,
-}
-"""Fields added after stages were first keyed, left out of a key while they hold the default that
-reproduces what those stages wrote before, so that runs made before the field existed stay valid."""
-
-
-def _drop_neutral(node: dict[str, Any]) -> None:
-    for dotted, default in NEUTRAL_DEFAULTS.items():
-        *parents, leaf = dotted.split(".")
-        owner: Any = node
-        for part in parents:
-            owner = owner.get(part) if isinstance(owner, dict) else None
-        if isinstance(owner, dict) and leaf in owner and owner[leaf] == default:
-            del owner[leaf]
-
-
 def stage_key(
     spec: AbstractionSpec,
     sections: Sequence[str],
@@ -122,7 +103,6 @@ def stage_key(
             _merge(selected, part)
     for path in exclude:
         _drop(selected, path.split("."))
-    _drop_neutral(selected)
     payload = {"spec": selected, "extra": dict(extra or {})}
     return hashlib.sha256(canonical_json(payload).encode()).hexdigest()[:KEY_LENGTH]
 

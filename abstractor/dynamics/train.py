@@ -345,7 +345,13 @@ def fit(
                     tokens, targets = perturb_states(tokens, targets, n_state, t.state_noise, noise_gain)
                 with torch.autocast("cpu", dtype=torch.bfloat16, enabled=t.precision == "bf16"):
                     pred = forward(tokens)
-                losses.append(residual_loss(pred.float(), targets, prep.weights, t.loss, t.huber_delta))
+                member_loss = residual_loss(pred.float(), targets, prep.weights, t.loss, t.huber_delta)
+                if t.rollout_loss is not None:
+                    rolled = rollout_loss(
+                        forward, tokens, targets, pred.float(), prep, t.rollout_loss.horizon
+                    )
+                    member_loss = member_loss + t.rollout_loss.weight * rolled
+                losses.append(member_loss)
             # Members share no weights: the sum's gradient is each member's own, clipped per member.
             loss = torch.stack(losses).sum()
             if not torch.isfinite(loss):
@@ -406,6 +412,42 @@ def _validate(
         "train_time_s": train_time,
         "rollout_time_s": time.perf_counter() - started,
     }
+
+
+def rollout_loss(
+    forward: Callable[[torch.Tensor], torch.Tensor],
+    tokens: torch.Tensor,
+    targets: torch.Tensor,
+    first: torch.Tensor,
+    prep: Prepared,
+    horizon: int,
+) -> torch.Tensor:
+    """The mean loss of `horizon` steps of the model fed its own predictions inside each window.
+
+    After k steps the state at position t is the model's k-step prediction from the recorded state at
+    t − k (integrated channels stepped as rollouts step them); its target is the residual that leads
+    from it to the recorded next state. Gradients flow through the rollout.
+
+    Args:
+        tokens: Normalized [z, a, c]. Shape: (batch, window, token_dim).
+        targets: Normalized recorded residuals. Shape: (batch, window, n_state).
+        first: The model's one-step prediction on `tokens` (step 1 of the rollout).
+    """
+    t = prep.spec.training
+    n = prep.projection.n_state
+    stats = {k: torch.from_numpy(v) for k, v in prep.normalization.arrays().items()}
+    s_mean, s_std, d_mean, d_std = (stats[k] for k in ("state_mean", "state_std", "delta_mean", "delta_std"))
+    true = tokens[..., :n] * s_std + s_mean  # physical states
+    state, pred, total = true, first, torch.zeros(())
+    for _ in range(horizon):
+        stepped = prep.projection.integrate(state, state + pred * d_std + d_mean, prep.spec.sample_dt)
+        state = torch.cat([true[:, :1], stepped[:, :-1]], dim=1)  # position 0 stays recorded
+        rolled = torch.cat([(state - s_mean) / s_std, tokens[..., n:]], dim=-1)
+        pred = forward(rolled).float()
+        # The residual from the rolled state to the recorded next state: z_{t+1} − ẑ_t.
+        target = targets + (true - state) / d_std
+        total = total + residual_loss(pred, target, prep.weights, t.loss, t.huber_delta)
+    return total / horizon
 
 
 def member_spread(prep: Prepared, model: Ensemble) -> dict[str, Any]:

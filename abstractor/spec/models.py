@@ -56,11 +56,13 @@ class ModelSection(PluginSection):
         default=1,
         description="Members trained on the same data from different seeds (member i from training.seed + i); "
         "the NRD predicts their mean and reports their disagreement.",
+        exclude_if=lambda n: n == 1,  # one model: not dumped, so older stage keys still hold
     )
     bootstrap: bool = Field(
         default=False,
         description="Train each member on its own bootstrap resample of the training episodes (member 0 keeps "
         "them all when there is one member).",
+        exclude_if=lambda on: not on,
     )
 
 
@@ -115,6 +117,7 @@ class LearnerSection(PluginSection):
     uncertainty: Uncertainty | None = Field(
         default=None,
         description="Penalise or end episodes where the NRD ensemble's members disagree (needs model.ensemble > 1).",
+        exclude_if=lambda u: u is None,
     )
 
 
@@ -228,6 +231,13 @@ class Collection(StrictModel):
     )
 
 
+class RolloutLoss(StrictModel):
+    """A multi-step loss: the model fed its own predictions for a few steps during training."""
+
+    horizon: PositiveInt = Field(description="Steps the model is rolled forward on its own predictions.")
+    weight: PositiveFloat = Field(default=1.0, description="Weight of the mean rollout-step loss.")
+
+
 class Training(StrictModel):
     """The NRD training recipe."""
 
@@ -259,6 +269,13 @@ class Training(StrictModel):
         "with each target delta corrected by the noise, so the model learns to steer a perturbed state back "
         "to the data instead of drifting (autoregressive stability, e.g. at rest); 0: off.",
         exclude_if=lambda std: std == 0,  # off: not dumped, so older stage keys still hold
+    )
+    rollout_loss: RolloutLoss | None = Field(
+        default=None,
+        description="Also train on the model's own predictions: rolled forward `horizon` steps inside each "
+        "window (gradients through the rollout), each step's loss against the recorded next states, "
+        "weighted by `weight`; None: one-step teacher forcing only.",
+        exclude_if=lambda r: r is None,
     )
     precision: Literal["fp32", "bf16"] = Field(default="fp32", description="Autocast precision.")
     compile: bool = Field(default=False, description="Wrap the model in torch.compile.")
