@@ -165,5 +165,16 @@ def test_bench_measures_streaming_recompute_env_and_backend(
     assert bench["env"]["dynamics_steps_per_s"] == pytest.approx(5 * bench["env"]["transitions_per_s"])
     assert set(bench["backend"]) == set(bench["nrd_over_backend"]) == {"flat", "soft", "bumpy"}
     assert "NRD / backend" in result.output and "speed-up" in result.output
+    # A 5-member ensemble beside a single model, both fresh, measured back to back.
+    members = bench["ensemble"]
+    assert (
+        members["members"] == 5 and members["single"]["members"] == 1 and members["ensemble"]["members"] == 5
+    )
+    assert members["ratio"] == pytest.approx(
+        members["ensemble"]["dynamics_steps_per_s"] / members["single"]["dynamics_steps_per_s"]
+    )
+    assert members["ratio_to_ideal"] == pytest.approx(5 * members["ratio"])
+    printed = " ".join(result.output.split())  # rich wraps lines at the terminal width
+    assert "5-member ensemble" in printed and "x the ideal 1/5" in printed
     bad = CliRunner().invoke(app, ["bench", str(SPEC), "-p", "smoke", "--batch", "4,x"])
     assert bad.exit_code == 2 and "--batch must be comma-separated integers" in bad.output
