@@ -63,6 +63,8 @@ class TaskEnv:
         # Sum of disagreement and episodes ended by it, since the last `take_counts`.
         self.uncertain = torch.zeros(2, device=self.device)
         self.disagreement = torch.zeros(self.num_envs, device=self.device)
+        #: The provider is an NRD ensemble (its disagreement is counted and logged).
+        self.ensemble = getattr(provider, "members", 1) > 1
         self.reset_all()
 
     def take_counts(self) -> dict[str, int | float]:
@@ -78,7 +80,7 @@ class TaskEnv:
             "diverged": diverged,
             "nonfinite_reward": nonfinite,
         }
-        if getattr(self.provider, "disagreement", None) is not None:
+        if self.ensemble:
             out |= {"disagreement": total / max(1, steps), "uncertainty_terminated": int(ended)}
         return out
 
@@ -230,6 +232,7 @@ class RslRlVecEnv:
         log = {f"/task/{k}": v.float().mean() for k, v in extras["metrics"].items()}
         # The learner's logger averages these over an iteration: the fraction of its env steps.
         log["/nrd/diverged_fraction"] = extras["diverged"].float().mean()
-        log["/nrd/disagreement"] = extras["disagreement"].mean()
+        if self.env.ensemble:
+            log["/nrd/disagreement"] = extras["disagreement"].mean()
         dones = (terminated | truncated).long()
         return self.get_observations(), rewards, dones, {"time_outs": truncated, "log": log}
