@@ -25,6 +25,15 @@ from dataclasses import dataclass
 import numpy as np
 
 TILE = 128
+UP = np.array([0.0, 0.0, 1.0])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of 3-vectors or (n, 3) rows, the same arithmetic as np.cross (bit for bit) without
+    its per-call axis handling, which dominated the soil step (about 10 µs a call)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -67,8 +76,10 @@ class SoilGrid:
 
     def gather(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Heights at integer nodes (i, j). Shape: like i."""
-        out = np.empty(i.shape)
         ti, tj = i // TILE, j // TILE
+        if ti.min() == ti.max() and tj.min() == tj.max():  # one tile: most footprints
+            return self._tile((int(ti[0]), int(tj[0])))[i % TILE, j % TILE]
+        out = np.empty(i.shape)
         for key in set(zip(ti.tolist(), tj.tolist(), strict=True)):
             mask = (ti == key[0]) & (tj == key[1])
             out[mask] = self._tile(key)[i[mask] % TILE, j[mask] % TILE]
@@ -76,7 +87,12 @@ class SoilGrid:
 
     def scatter(self, i: np.ndarray, j: np.ndarray, values: np.ndarray) -> None:
         """Write heights at integer nodes (i, j)."""
+        if i.size == 0:
+            return
         ti, tj = i // TILE, j // TILE
+        if ti.min() == ti.max() and tj.min() == tj.max():
+            self._tile((int(ti[0]), int(tj[0])))[i % TILE, j % TILE] = values
+            return
         for key in set(zip(ti.tolist(), tj.tolist(), strict=True)):
             mask = (ti == key[0]) & (tj == key[1])
             self._tile(key)[i[mask] % TILE, j[mask] % TILE] = values[mask]
@@ -106,14 +122,14 @@ class SoilGrid:
         """
         p = self.params
         h = p.grid
-        up = np.array([0.0, 0.0, 1.0])
-        forward = np.cross(spin_axis, up)
-        forward /= np.linalg.norm(forward)
-        left = np.cross(up, forward)
-        none = WheelContact(np.zeros(3), np.zeros(3), 0.0, 0.0)
+        up = UP
         bottom = center[2] - radius
         if bottom > 0.005:  # above the undisturbed level: no contact possible
-            return none
+            return WheelContact(np.zeros(3), np.zeros(3), 0.0, 0.0)
+        none = WheelContact(np.zeros(3), np.zeros(3), 0.0, 0.0)
+        forward = _cross(spin_axis, up)
+        forward /= np.linalg.norm(forward)
+        left = _cross(up, forward)
         half_len = min(0.9 * radius, np.sqrt(max(2 * radius * (0.02 - bottom), 1e-6)))
         half_width = width / 2
         extent = abs(forward[:2]) * half_len + abs(left[:2]) * half_width
@@ -121,8 +137,8 @@ class SoilGrid:
             np.floor((center[:2] - extent) / h).astype(int),
             np.ceil((center[:2] + extent) / h).astype(int),
         )
-        grid_i, grid_j = np.meshgrid(np.arange(i0[0], i1[0] + 1), np.arange(i0[1], i1[1] + 1), indexing="ij")
-        gi, gj = grid_i.ravel(), grid_j.ravel()
+        axis_i, axis_j = np.arange(i0[0], i1[0] + 1), np.arange(i0[1], i1[1] + 1)
+        gi, gj = np.repeat(axis_i, axis_j.size), np.tile(axis_j, axis_i.size)  # the (i, j) grid, i-major
         rel = np.stack([gi * h - center[0], gj * h - center[1]], axis=1)
         dx = rel @ forward[:2]
         dy = rel @ left[:2]
@@ -146,13 +162,13 @@ class SoilGrid:
         self.scatter(gi[plastic], gj[plastic], z_wheel[plastic] + sigma[plastic] / p.elastic_k)
         # Points of the tyre surface relative to the centre, and their velocity.
         offsets = dx[:, None] * forward + (-dz)[:, None] * up
-        point_velocity = velocity + np.cross(omega, offsets)
+        point_velocity = velocity + _cross(omega, offsets)
         sigma = np.maximum(sigma + p.damping * np.maximum(-point_velocity[:, 2], 0.0), 0.0)
         normals = -offsets / radius
         area = h * h
         f_normal = (sigma * area)[:, None] * normals
         # Shear from the slip velocity of the contact (tangential to the ground).
-        slip = velocity + np.cross(omega, -radius * up)
+        slip = velocity + _cross(omega, -radius * up)
         slip[2] = 0.0
         slip_speed = float(np.linalg.norm(slip))
         travel = float(velocity @ forward)
@@ -166,7 +182,7 @@ class SoilGrid:
         forces = f_normal + f_shear
         return WheelContact(
             force=forces.sum(axis=0),
-            torque=np.cross(offsets, forces).sum(axis=0),
+            torque=_cross(offsets, forces).sum(axis=0),
             normal_force=float(f_normal[:, 2].sum()),
             sinkage=float(sinkage.max()),
         )
