@@ -44,8 +44,8 @@ from abstractor.data.episodes import EpisodeRunner, val_ranks
 from abstractor.data.reader import Dataset, open_dataset
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.ensemble import Ensemble, disagreement
-from abstractor.dynamics.evaluate import evaluate_rollouts, load_episodes
-from abstractor.dynamics.sampler import EpisodeCache, make_tokens
+from abstractor.dynamics.evaluate import evaluate_rollouts, load_episodes, teacher_forced_windows
+from abstractor.dynamics.sampler import EpisodeCache
 from abstractor.dynamics.train import fit, prepare, selected_checkpoint, train_dir
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
@@ -293,26 +293,16 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
 @torch.no_grad()
 def calibration(model: Ensemble, meta: Any, dataset: Dataset, episodes: dict[str, Any]) -> dict[str, float]:
     """Per regime: Spearman(disagreement, real one-step error) over every teacher-forced position."""
-    stats = meta.normalization.arrays()
-    window = model.context_length
     out = {}
     for regime, ep in episodes.items():
-        spread, error = [], []
-        for k in range(len(ep.ids)):
-            n = int(ep.length[k])
-            z, a = ep.z[k, :n].numpy(), ep.a[k, :n].numpy()
-            for start in range(0, n - window, window):
-                tokens = make_tokens(z[start : start + window], a[start : start + window],
-                                     meta.projection.context_codes[regime], stats)  # fmt: skip
-                target = (
-                    z[start + 1 : start + window + 1] - z[start : start + window] - stats["delta_mean"]
-                ) / stats["delta_std"]
-                outputs = model.member_outputs(torch.from_numpy(tokens)[None])[:, 0]
-                spread.append(disagreement(outputs).numpy())
-                diff = outputs.mean(0).numpy() - target
-                error.append(np.sqrt((diff**2).mean(-1)))
-        if spread:
-            out[regime] = spearman(np.concatenate(spread), np.concatenate(error))
+        windows = teacher_forced_windows(ep, model.context_length, meta.projection.context_codes[regime],
+                                         meta.normalization.arrays())  # fmt: skip
+        if windows is None:
+            continue
+        _, tokens, target = windows
+        outputs = model.member_outputs(tokens)  # (members, windows, time, n_state)
+        error = (outputs.mean(0) - target).pow(2).mean(-1).sqrt()
+        out[regime] = spearman(disagreement(outputs).flatten().numpy(), error.flatten().numpy())
     return out
 
 
@@ -403,7 +393,9 @@ def refine(
         wall["nrd_s"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         say(f"round {r}: policy in the refined NRD ...")
-        new_policy = learn_in(spec, base_prep, new_checkpoint, rdir / "policy", say, expected=prep.meta)
+        warm = _learner_checkpoint(policy_dir) if settings.warm_start else None
+        new_policy = learn_in(spec, base_prep, new_checkpoint, rdir / "policy", say, expected=prep.meta,
+                              init=warm, learner_params=settings.learner)  # fmt: skip
         wall["learn_s"] = time.perf_counter() - t2
         t3 = time.perf_counter()
         say(f"round {r}: transfer ...")
@@ -412,6 +404,7 @@ def refine(
         record = {
             "round": r, "control": control, "policy_in": str(policy_dir), "policy": str(new_policy),
             "nrd_in": str(checkpoint), "nrd": str(new_checkpoint), "slice": str(slice_path),
+            "policy_init": None if warm is None else str(warm), "learner_params": settings.learner,
             "slice_episodes": {reg_: len(fresh.select(regime=reg_)) for reg_ in fresh.regimes},
             "before": before, "after": after, "transfer": _summary(result),
             "wall_s": {**wall, "total_s": time.perf_counter() - t0},
@@ -473,6 +466,14 @@ def write_round_report(path: Path, spec_name: str, control: bool, rounds: Sequen
         "(after). Spearman: members' disagreement against the real one-step error on the slice.</p>"
     )
     return write_report(path, title, [("Rounds", body, [])])
+
+
+def _learner_checkpoint(policy_dir: Path) -> Path:
+    """The final learner checkpoint of a finished policy stage (its ``done.json``)."""
+    done = policy_dir / "done.json"
+    if not done.is_file():
+        raise UsageError(f"{policy_dir} holds no finished policy (no done.json) to warm start from")
+    return Path(json.loads(done.read_text())["checkpoint"])
 
 
 def _context(checkpoint: Path) -> int:

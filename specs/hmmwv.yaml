@@ -92,6 +92,11 @@ learner:
   params: {iterations: 300, num_steps_per_env: 64, num_mini_batches: 4}
 transfer:
   references_per_regime: 20
+refine:
+  # A round fine-tunes the NRD for 3 epochs and re-learns the policy from the previous round's for 100 PPO
+  # iterations, so that 3 rounds cost about what the base NRD and policy did.
+  epochs: 3
+  learner: {iterations: 100}
 search:
   # The paper's ablations as one search: with/without the Fz block, with/without the wheel-speed block,
   # with/without the terrain context, two history lengths: 2 x 2 x 2 x 2 = 16 candidates, each trained once
@@ -123,7 +128,7 @@ profiles:
       references_per_regime: 2
       params: {iterations: 2, num_steps_per_env: 8, actor_hidden: [32], critic_hidden: [32], num_mini_batches: 2}
     transfer: {references_per_regime: 2}
-    refine: {episodes_per_regime: 2, epochs: 1}
+    refine: {episodes_per_regime: 2, epochs: 1, learner: {iterations: 2}}
     search: {history: [8, 4], n_trials: 4}
   paper_rules:
     # The paper's rules at the default sizes: an episode ends at 1 m position error (the paper's text;

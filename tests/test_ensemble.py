@@ -9,6 +9,7 @@ import json
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -161,3 +162,32 @@ def test_uncertainty_needs_an_ensemble_and_new_fields_at_their_defaults_keep_old
     spec = toy()
     assert stage_key(spec, ("model",)) == stage_key(toy("model.ensemble=1"), ("model",))
     assert stage_key(spec, ("model",)) != stage_key(toy("model.ensemble=2"), ("model",))
+
+
+def test_calibration_ranks_every_teacher_forced_position(trained: tuple[AbstractionSpec, Path, Path]) -> None:
+    from abstractor.dynamics.sampler import make_tokens
+    from abstractor.refine import calibration, spearman
+
+    spec, runs, nrd = trained
+    prep = prepare(spec, runs)
+    model, meta = load_model(selected_checkpoint(nrd))
+    assert isinstance(model, Ensemble)
+    got = calibration(model, meta, prep.dataset, prep.eval_episodes)
+    assert set(got) == set(prep.eval_episodes)
+    # By hand: each window alone through every member, the mean's RMS error against the recorded step.
+    stats, window = meta.normalization.arrays(), model.context_length
+    for regime, ep in prep.eval_episodes.items():
+        spread, error = [], []
+        for k in range(len(ep.ids)):
+            z, a = ep.z[k, : int(ep.length[k])].numpy(), ep.a[k, : int(ep.length[k])].numpy()
+            for start in range(0, len(z) - window, window):
+                tokens = make_tokens(z[start : start + window], a[start : start + window],
+                                     meta.projection.context_codes[regime], stats)  # fmt: skip
+                target = z[start + 1 : start + window + 1] - z[start : start + window] - stats["delta_mean"]
+                target = target / stats["delta_std"]
+                with torch.no_grad():
+                    outputs = model.member_outputs(torch.from_numpy(tokens)[None])[:, 0]
+                spread.append(disagreement(outputs).numpy())
+                error.append(((outputs.mean(0).numpy() - target) ** 2).mean(-1) ** 0.5)
+        expected = spearman(np.concatenate(spread), np.concatenate(error))
+        assert -1.0 <= got[regime] <= 1.0 and got[regime] == pytest.approx(expected, abs=1e-3)

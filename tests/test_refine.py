@@ -71,6 +71,12 @@ def test_a_round_adds_the_policys_simulator_episodes_as_a_slice(refined: tuple[P
     assert tree_digest(base.path) == before
     assert record["slice_episodes"] == {"flat": 2, "soft": 2}
     assert Path(record["nrd"]).is_file() and Path(record["policy"], "policy.pt").is_file()
+    # The round's policy was warm started from the base policy's final learner checkpoint, for the
+    # round's own iteration budget (refine.learner).
+    base_policy = json.loads((Path(record["policy_in"]) / "done.json").read_text())["checkpoint"]
+    assert record["policy_init"] == base_policy
+    learned = sorted((Path(record["policy"]) / "learner").glob("model_*.pt"))
+    assert learned[-1].name == f"model_{spec.refine.learner['iterations'] - 1}.pt"
     metrics = [
         json.loads(line) for line in (out / "round-1" / "nrd" / "metrics.jsonl").read_text().splitlines()
     ]

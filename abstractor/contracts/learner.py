@@ -20,8 +20,15 @@ class Learner(abc.ABC):
         self.params = params
 
     @abc.abstractmethod
-    def learn(self, env: Any, log_dir: Path) -> Path:
-        """Train on `env` (a TaskEnv), logging under `log_dir`; returns the final checkpoint path."""
+    def learn(self, env: Any, log_dir: Path, init: Path | None = None) -> Path:
+        """Train on `env` (a TaskEnv), logging under `log_dir`; returns the final checkpoint path.
+
+        Args:
+            init: A checkpoint this learner wrote, to start from instead of fresh weights (a warm
+                start: `abstractor refine` re-learns each round's policy from the previous one). A
+                `log_dir` that already holds checkpoints resumes from them and ignores `init`. A
+                learner that cannot warm start raises UsageError when given one.
+        """
 
     @abc.abstractmethod
     def export(self, checkpoint: Path, out_dir: Path) -> list[Path]:

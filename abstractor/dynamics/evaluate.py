@@ -13,6 +13,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
+from typing import Any
 
 import numpy as np
 import torch
@@ -226,6 +227,40 @@ def evaluate_rollouts(
     return report, traces
 
 
+def teacher_forced_windows(
+    ep: EvalEpisodes, window: int, codes: Any, stats: Mapping[str, np.ndarray]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """Every episode cut into back-to-back windows of `window` samples, each with its next-state
+    targets: what a teacher-forced (one-step) evaluation feeds the model.
+
+    Args:
+        ep: One regime's episodes.
+        window: Samples per window (the model's context); the last partial window is left out.
+        codes: The regime's context codes (`Projection.context_codes[regime]`).
+        stats: `Normalization.arrays()`.
+
+    Returns:
+        (states, tokens, targets): the raw states (float64), the tokens, and the normalized residuals
+        (z_{t+1} − z_t − mean) / std (float32), or None when no episode is longer than `window`.
+        Shape: (n_windows, window, n_state | token_dim | n_state).
+    """
+    states, tokens, targets = [], [], []
+    for k in range(len(ep.ids)):
+        length = int(ep.length[k])
+        z, a = ep.z[k, :length].numpy(), ep.a[k, :length].numpy()
+        for start in range(0, length - window, window):
+            now = z[start : start + window]
+            states.append(now)
+            tokens.append(make_tokens(now, a[start : start + window], codes, stats))
+            targets.append(
+                (z[start + 1 : start + window + 1] - now - stats["delta_mean"]) / stats["delta_std"]
+            )
+    if not tokens:
+        return None
+    return (torch.from_numpy(np.stack(states)), torch.from_numpy(np.stack(tokens)),
+            torch.from_numpy(np.stack(targets).astype(np.float32)))  # fmt: skip
+
+
 @torch.no_grad()
 def one_step_errors(
     model: DynamicsModel,
@@ -246,37 +281,18 @@ def one_step_errors(
         regime -> {"loss": weighted loss, "<channel>": RMSE of its one-step delta}.
     """
     stats = norm.arrays()
-    window = model.context_length
     out: dict[str, dict[str, float]] = {}
     model.eval()
     for regime, ep in episodes.items():
-        tokens, targets, states = [], [], []
-        for k in range(len(ep.ids)):
-            length = int(ep.length[k])
-            z, a = ep.z[k, :length].numpy(), ep.a[k, :length].numpy()
-            for start in range(0, length - window, window):
-                states.append(z[start : start + window])
-                tokens.append(
-                    make_tokens(
-                        z[start : start + window],
-                        a[start : start + window],
-                        projection.context_codes[regime],
-                        stats,
-                    )
-                )
-                targets.append(
-                    (z[start + 1 : start + window + 1] - z[start : start + window] - stats["delta_mean"])
-                    / stats["delta_std"]
-                )
-        if not tokens:
+        windows = teacher_forced_windows(ep, model.context_length, projection.context_codes[regime], stats)
+        if windows is None:
             continue
-        pred = model(torch.from_numpy(np.stack(tokens)))
-        target = torch.from_numpy(np.stack(targets).astype(np.float32))
+        states, tokens, target = windows
+        pred = model(tokens)
         if dt is not None and projection.integrals:
             mean, std = (torch.from_numpy(stats[k]) for k in ("delta_mean", "delta_std"))
-            now = torch.from_numpy(np.stack(states))
-            stepped = projection.integrate(now, now + pred * std + mean, dt)
-            pred = (stepped - now - mean) / std
+            stepped = projection.integrate(states, states + pred * std + mean, dt)
+            pred = (stepped - states - mean) / std
         out[regime] = {"loss": float(residual_loss(pred, target, weights, loss_fn, huber_delta))}
         rmse = ((pred - target) ** 2).mean(dim=(0, 1)).sqrt() * torch.from_numpy(stats["delta_std"])
         out[regime].update({name: float(v) for name, v in zip(projection.state_names, rmse, strict=True)})

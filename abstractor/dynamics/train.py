@@ -40,9 +40,10 @@ from abstractor.dynamics.evaluate import (
     one_step_errors,
     residual_loss,
     round_robin,
+    teacher_forced_windows,
 )
 from abstractor.dynamics.projection import Normalization, Projection, channel_weights, compute_normalization
-from abstractor.dynamics.sampler import EpisodeCache, WindowSampler, make_tokens
+from abstractor.dynamics.sampler import EpisodeCache, WindowSampler
 from abstractor.errors import UsageError
 from abstractor.runs import run_dir, stage_key
 from abstractor.spec import AbstractionSpec
@@ -461,19 +462,12 @@ def member_spread(prep: Prepared, model: Ensemble) -> dict[str, Any]:
         losses = [v["loss"] for r, v in one_step.items() if r in prep.regimes] or [math.nan]
         val_loss.append(sum(losses) / len(losses))
     spread: dict[str, float] = {}
-    window = model.context_length
     with torch.no_grad():
         for regime, ep in prep.eval_episodes.items():
-            tokens = []
-            for k in range(len(ep.ids)):
-                length = int(ep.length[k])
-                z, a = ep.z[k, :length].numpy(), ep.a[k, :length].numpy()
-                for start in range(0, length - window, window):
-                    tokens.append(make_tokens(z[start : start + window], a[start : start + window],
-                                              prep.projection.context_codes[regime], prep.normalization.arrays()))  # fmt: skip
-            if tokens:
-                outputs = model.member_outputs(torch.from_numpy(np.stack(tokens)))
-                spread[regime] = float(disagreement(outputs).mean())
+            windows = teacher_forced_windows(ep, model.context_length, prep.projection.context_codes[regime],
+                                             prep.normalization.arrays())  # fmt: skip
+            if windows is not None:
+                spread[regime] = float(disagreement(model.member_outputs(windows[1])).mean())
     return {"val_loss": val_loss, "disagreement": spread}
 
 

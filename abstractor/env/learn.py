@@ -13,6 +13,7 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -163,6 +164,8 @@ def learn_in(
     out: Path,
     say: Callable[[str], None] | None = None,
     expected: CheckpointMeta | None = None,
+    init: Path | None = None,
+    learner_params: dict[str, Any] | None = None,
 ) -> Path:
     """Train the policy of `spec` inside the NRD `checkpoint` into `out` (resumed; done when
     ``done.json`` exists); references from `prep`'s dataset.
@@ -170,6 +173,8 @@ def learn_in(
     Args:
         expected: What the checkpoint must match (default `prep.meta`; a refined NRD was trained on
             more data than `prep`'s).
+        init: A learner checkpoint to warm start from (`Learner.learn`).
+        learner_params: Params merged over the spec's learner params (a refinement round's budget).
     """
     assert spec.learner is not None
     out.mkdir(parents=True, exist_ok=True)
@@ -183,11 +188,12 @@ def learn_in(
     task = env.task
     learner_section = spec.learner
     info = reg.learners.get(learner_section.plugin)
-    learner: Learner = info.obj(validate_params(info.params, learner_section.params))
+    params = {**learner_section.params, **(learner_params or {})}
+    learner: Learner = info.obj(validate_params(info.params, params))
     monitor = DivergenceMonitor(env, out / "learn_summary.json", learner_section.max_diverged_fraction)
     set_progress = getattr(learner, "set_progress", None)
     if set_progress is not None:
-        every = max(1, int(learner_section.params.get("iterations", 100)) // 20)
+        every = max(1, int(params.get("iterations", 100)) // 20)
 
         def progress(done: int, total: int, reward: float) -> None:
             monitor.iteration(done)
@@ -199,7 +205,7 @@ def learn_in(
         set_progress(progress)
     started = time.perf_counter()
     steps_before = env.total_steps
-    checkpoint = learner.learn(RslRlVecEnv(env), out / "learner")
+    checkpoint = learner.learn(RslRlVecEnv(env), out / "learner", init)
     if set_progress is None:  # no per-iteration callback: the whole run is one window
         monitor.iteration("all")
     elapsed = time.perf_counter() - started

@@ -221,6 +221,10 @@ class _CrossChecker:
                     if regime.excitation:
                         merged = {**section.params, **regime.excitation}
                         self.validate_params(info.params, merged, ("regimes", name, "excitation"))
+            if found and section.kind == "learner" and self.spec.refine.learner:
+                info, _ = found
+                merged = {**section.params, **self.spec.refine.learner}
+                self.validate_params(info.params, merged, ("refine", "learner"))
 
     def check_channels(self, catalog: SignalCatalog | None) -> set[str]:
         names: set[str] = set()

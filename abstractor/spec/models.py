@@ -337,6 +337,15 @@ class Refine(StrictModel):
     finetune: bool = Field(
         default=True, description="Start each round's NRD from the previous round's; false: train it afresh."
     )
+    warm_start: bool = Field(
+        default=True,
+        description="Start each round's policy from the previous round's (its learner's state); false: afresh.",
+    )
+    learner: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Learner params merged over the spec's for each round's policy (e.g. {iterations: 100} "
+        "for a warm-started round); checked by the learner plugin.",
+    )
     noise: Annotated[float, Field(ge=0)] = Field(
         default=1.0,
         description="Scale of the learner's exploration noise in the simulator episodes (0: none).",

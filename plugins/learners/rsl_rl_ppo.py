@@ -270,7 +270,7 @@ class RslRlPPO(Learner):
         """Set (or clear, with None) the per-iteration progress callback."""
         self.progress = progress
 
-    def learn(self, env: Any, log_dir: Path) -> Path:
+    def learn(self, env: Any, log_dir: Path, init: Path | None = None) -> Path:
         """Train on `env` until `params.iterations` iterations are done in `log_dir`.
 
         A `log_dir` that already holds checkpoints resumes from the latest: actor, critic, their
@@ -280,6 +280,8 @@ class RslRlPPO(Learner):
         Args:
             env: An rsl-rl `VecEnv` (see the module docstring).
             log_dir: The run's folder (TensorBoard logs, `model_<it>.pt` checkpoints); created if missing.
+            init: A checkpoint of this plugin to warm start from when `log_dir` holds none: the same
+                state as a resume restores, then `params.iterations` iterations counted from 0.
 
         Returns:
             The final checkpoint, `log_dir / f"model_{iterations - 1}.pt"`.
@@ -320,7 +322,8 @@ class RslRlPPO(Learner):
         }
 
         device = str(env.device)
-        resume = _resumable(existing[-1], meta, device) if existing else None
+        start = existing[-1] if existing else init
+        resume = _resumable(Path(start), meta, device) if start is not None else None
         torch.manual_seed(p.seed + done)  # a resumed run draws fresh action noise
         runner = Runner(env, train_cfg(p, obs_groups), str(log_dir), device, meta, META_KEY, self.progress)
         if resume is not None:

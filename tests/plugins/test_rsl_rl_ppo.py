@@ -269,6 +269,33 @@ def test_resume_continues_to_the_target_iteration(tmp_path: Path) -> None:
     assert calls == []
 
 
+def test_warm_start_goes_on_from_another_runs_checkpoint(trained: dict[str, Any], tmp_path: Path) -> None:
+    calls: list[tuple[int, int, float]] = []
+    plugin = learner(iterations=3)
+    plugin.set_progress(lambda *call: calls.append(call))
+    final = quiet(lambda: plugin.learn(PointMass(), tmp_path, init=trained["checkpoint"]))
+    # Its own iterations, counted from 0, in its own folder; the source run is untouched.
+    assert final == tmp_path / "model_2.pt" and [(d, t) for d, t, _ in calls] == [(1, 3), (2, 3), (3, 3)]
+    start, saved = load_checkpoint(trained["checkpoint"]), load_checkpoint(final)
+    updates_per_iteration = 5 * SMALL["num_mini_batches"]
+    # Adam went on from the source run's 15 iterations of updates, and the weights from its weights.
+    assert int(saved["optimizer_state_dict"]["state"][0]["step"]) == (15 + 3) * updates_per_iteration
+    fresh = load_checkpoint(quiet(lambda: learner(iterations=3).learn(PointMass(), tmp_path / "fresh")))
+
+    def distance(a: dict[str, Any], b: dict[str, Any]) -> float:
+        return sum(float((a["actor_state_dict"][k] - b["actor_state_dict"][k]).norm())
+                   for k in a["actor_state_dict"] if k.endswith("weight"))  # fmt: skip
+
+    assert distance(saved, start) < 0.5 * distance(fresh, start)
+    # A folder that already holds checkpoints resumes and ignores init.
+    assert quiet(lambda: plugin.learn(PointMass(), tmp_path, init=trained["checkpoint"])) == final
+
+
+def test_warm_start_refuses_another_architecture(trained: dict[str, Any], tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match="actor_hidden"):
+        learner(iterations=2, actor_hidden=[16]).learn(PointMass(), tmp_path, init=trained["checkpoint"])
+
+
 def test_resume_refuses_another_architecture(trained: dict[str, Any]) -> None:
     with pytest.raises(UsageError, match="actor_hidden"):
         learner(iterations=20, actor_hidden=[16]).learn(PointMass(), trained["log_dir"])
