@@ -15,25 +15,19 @@ the tyre footprint:
 Pressure acts along the tyre-surface normal in the wheel plane (its horizontal part is the
 compaction rolling resistance); shear opposes the slip velocity of the contact. Forces and torques
 are applied at the wheel centre through `xfrc_applied`. Soil forces are local to the footprint: no
-bulldozing and no lateral push from rut walls.
+bulldozing and no lateral push from rut walls. The per-node loop is compiled with numba
+(`tests/plugins/test_soil.py` checks it against the formulas in plain numpy).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
+import numba
 import numpy as np
 
 TILE = 128
-UP = np.array([0.0, 0.0, 1.0])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of 3-vectors or (n, 3) rows, the same arithmetic as np.cross (bit for bit) without
-    its per-call axis handling, which dominated the soil step (about 10 µs a call)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -64,6 +58,9 @@ class WheelContact:
 class SoilGrid:
     """The plastic surface height of the soil, in lazily allocated tiles (0 = undisturbed)."""
 
+    compiled = True
+    """False: `wheel` runs `reference` (plain numpy, several times slower; a benchmark's baseline)."""
+
     def __init__(self, params: SoilParams) -> None:
         self.params = params
         self.tiles: dict[tuple[int, int], np.ndarray] = {}
@@ -77,7 +74,7 @@ class SoilGrid:
     def gather(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Heights at integer nodes (i, j). Shape: like i."""
         ti, tj = i // TILE, j // TILE
-        if ti.min() == ti.max() and tj.min() == tj.max():  # one tile: most footprints
+        if i.size and ti.min() == ti.max() and tj.min() == tj.max():  # one tile
             return self._tile((int(ti[0]), int(tj[0])))[i % TILE, j % TILE]
         out = np.empty(i.shape)
         for key in set(zip(ti.tolist(), tj.tolist(), strict=True)):
@@ -122,67 +119,181 @@ class SoilGrid:
         """
         p = self.params
         h = p.grid
-        up = UP
+        if not self.compiled:
+            r = reference(self, center, spin_axis, velocity, omega, radius, width)
+            return WheelContact(r["force"], r["torque"], float(r["normal"]), float(r["sinkage"]))
         bottom = center[2] - radius
         if bottom > 0.005:  # above the undisturbed level: no contact possible
             return WheelContact(np.zeros(3), np.zeros(3), 0.0, 0.0)
-        none = WheelContact(np.zeros(3), np.zeros(3), 0.0, 0.0)
-        forward = _cross(spin_axis, up)
-        forward /= np.linalg.norm(forward)
-        left = _cross(up, forward)
-        half_len = min(0.9 * radius, np.sqrt(max(2 * radius * (0.02 - bottom), 1e-6)))
-        half_width = width / 2
-        extent = abs(forward[:2]) * half_len + abs(left[:2]) * half_width
-        i0, i1 = (
-            np.floor((center[:2] - extent) / h).astype(int),
-            np.ceil((center[:2] + extent) / h).astype(int),
-        )
-        axis_i, axis_j = np.arange(i0[0], i1[0] + 1), np.arange(i0[1], i1[1] + 1)
-        gi, gj = np.repeat(axis_i, axis_j.size), np.tile(axis_j, axis_i.size)  # the (i, j) grid, i-major
-        rel = np.stack([gi * h - center[0], gj * h - center[1]], axis=1)
-        dx = rel @ forward[:2]
-        dy = rel @ left[:2]
-        inside = (np.abs(dx) < half_len) & (np.abs(dy) < half_width)
-        if not inside.any():
-            return none
-        gi, gj, dx = gi[inside], gj[inside], dx[inside]
-        dz = np.sqrt(radius**2 - dx**2)
-        z_wheel = center[2] - dz
-        z_plastic = self.gather(gi, gj)
-        contact = z_wheel < z_plastic
-        if not contact.any():
-            return none
-        gi, gj, dx, dz = gi[contact], gj[contact], dx[contact], dz[contact]
-        z_wheel, z_plastic = z_wheel[contact], z_plastic[contact]
-        sinkage = np.maximum(-z_wheel, 0.0)
-        sigma = p.elastic_k * (z_plastic - z_wheel)
-        yield_stress = (p.k_c / width + p.k_phi) * sinkage**p.n
-        plastic = sigma > yield_stress
-        sigma = np.where(plastic, yield_stress, sigma)
-        self.scatter(gi[plastic], gj[plastic], z_wheel[plastic] + sigma[plastic] / p.elastic_k)
-        # Points of the tyre surface relative to the centre, and their velocity.
-        offsets = dx[:, None] * forward + (-dz)[:, None] * up
-        point_velocity = velocity + _cross(omega, offsets)
-        sigma = np.maximum(sigma + p.damping * np.maximum(-point_velocity[:, 2], 0.0), 0.0)
-        normals = -offsets / radius
-        area = h * h
-        f_normal = (sigma * area)[:, None] * normals
-        # Shear from the slip velocity of the contact (tangential to the ground).
-        slip = velocity + _cross(omega, -radius * up)
-        slip[2] = 0.0
-        slip_speed = float(np.linalg.norm(slip))
-        travel = float(velocity @ forward)
-        roll_speed = max(abs(travel), abs(float(omega @ spin_axis)) * radius, 0.5)
-        direction = 1.0 if travel >= 0 else -1.0
-        behind_edge = direction * (dx.max() if direction > 0 else dx.min()) - direction * dx
-        j = slip_speed * behind_edge / roll_speed + 1e-9
-        tau = (p.cohesion + sigma * np.tan(np.deg2rad(p.friction_angle_deg))) * (1 - np.exp(-j / p.janosi_k))
-        slip_dir = slip / slip_speed if slip_speed > 1e-9 else np.zeros(3)
-        f_shear = -(tau * area)[:, None] * slip_dir
-        forces = f_normal + f_shear
-        return WheelContact(
-            force=forces.sum(axis=0),
-            torque=_cross(offsets, forces).sum(axis=0),
-            normal_force=float(f_normal[:, 2].sum()),
-            sinkage=float(sinkage.max()),
-        )
+        forward, left, box, half_len = _geometry(center, spin_axis, bottom, radius, width, h)
+        i0, i1 = box[0], box[1]
+        # The footprint's box of nodes: a view into one tile (most steps), else a copy written back.
+        (ti0, tj0), (ti1, tj1) = i0 // TILE, i1 // TILE
+        one_tile = ti0 == ti1 and tj0 == tj1
+        if one_tile:
+            a, b = i0 % TILE, i1 % TILE
+            patch = self._tile((int(ti0), int(tj0)))[a[0] : b[0] + 1, a[1] : b[1] + 1]
+        else:
+            gi = np.repeat(np.arange(i0[0], i1[0] + 1), i1[1] - i0[1] + 1)
+            gj = np.tile(np.arange(i0[1], i1[1] + 1), i1[0] - i0[0] + 1)
+            patch = self.gather(gi, gj).reshape(i1[0] - i0[0] + 1, i1[1] - i0[1] + 1)
+        out = np.zeros(8)
+        _footprint(patch, int(i0[0]), int(i0[1]), h, center, forward, left, spin_axis, velocity, omega,
+                   radius, width, half_len, p.elastic_k, p.k_c / width + p.k_phi, p.n, p.damping, p.cohesion,
+                   np.tan(np.deg2rad(p.friction_angle_deg)), p.janosi_k, out)  # fmt: skip
+        if not one_tile:
+            self.scatter(gi, gj, patch.ravel())
+        return WheelContact(force=out[0:3].copy(), torque=out[3:6].copy(), normal_force=float(out[6]),
+                            sinkage=float(out[7]))  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _geometry(
+    center: np.ndarray, spin_axis: np.ndarray, bottom: float, radius: float, width: float, h: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The wheel's ground-plane forward and left axes (z = 0), the grid box of its footprint
+    ([[i0, j0], [i1, j1]]) and the footprint's half length (the chord at 2 cm below the bottom)."""
+    # forward = spin × up, left = up × forward.
+    norm = np.sqrt(spin_axis[1] * spin_axis[1] + spin_axis[0] * spin_axis[0])
+    forward = np.array([spin_axis[1] / norm, -spin_axis[0] / norm, 0.0])
+    left = np.array([-forward[1], forward[0], 0.0])
+    half_len = min(0.9 * radius, np.sqrt(max(2 * radius * (0.02 - bottom), 1e-6)))
+    box = np.empty((2, 2), dtype=np.int64)
+    for k in range(2):
+        extent = abs(forward[k]) * half_len + abs(left[k]) * (width / 2)
+        box[0, k] = int(np.floor((center[k] - extent) / h))
+        box[1, k] = int(np.ceil((center[k] + extent) / h))
+    return forward, left, box, half_len
+
+
+@numba.njit(cache=True)
+def _footprint(
+    patch: np.ndarray, i0: int, j0: int, h: float, center: np.ndarray, forward: np.ndarray, left: np.ndarray,
+    spin_axis: np.ndarray, velocity: np.ndarray, omega: np.ndarray, radius: float, width: float,
+    half_len: float, elastic_k: float, yield_k: float, n: float, damping: float, cohesion: float,
+    tan_phi: float, janosi_k: float, out: np.ndarray,
+) -> None:  # fmt: skip
+    """The soil's pressure and shear on the nodes of `patch` (node (i0 + a, j0 + b) at [a, b]) under the
+    tyre, summed into out = (force xyz, torque xyz about the centre, normal force, sinkage); the
+    plastic heights of yielding nodes are lowered in place."""
+    half_width = width / 2
+    ni, nj = patch.shape
+    count = 0
+    dxs = np.empty(ni * nj)
+    dzs = np.empty(ni * nj)
+    sigmas = np.empty(ni * nj)
+    for a in range(ni):
+        for b in range(nj):
+            rx = (i0 + a) * h - center[0]
+            ry = (j0 + b) * h - center[1]
+            dx = rx * forward[0] + ry * forward[1]
+            dy = rx * left[0] + ry * left[1]
+            if not (abs(dx) < half_len and abs(dy) < half_width):
+                continue
+            dz = np.sqrt(radius * radius - dx * dx)
+            z_wheel = center[2] - dz
+            z_plastic = patch[a, b]
+            if not z_wheel < z_plastic:
+                continue
+            sinkage = max(-z_wheel, 0.0)
+            sigma = elastic_k * (z_plastic - z_wheel)
+            yield_stress = yield_k * sinkage**n
+            if sigma > yield_stress:
+                sigma = yield_stress
+                patch[a, b] = z_wheel + sigma / elastic_k
+            # Tyre-surface point (dx·forward − dz·up) relative to the centre; damping on its sinking speed.
+            ox, oy = dx * forward[0], dx * forward[1]
+            vz = velocity[2] + (omega[0] * oy - omega[1] * ox)
+            sigma = max(sigma + damping * max(-vz, 0.0), 0.0)
+            dxs[count], dzs[count], sigmas[count] = dx, dz, sigma
+            out[7] = max(out[7], sinkage)
+            count += 1
+    if count == 0:
+        return
+    # Shear from the slip velocity of the contact (tangential to the ground).
+    sx = velocity[0] + omega[1] * (-radius)
+    sy = velocity[1] - omega[0] * (-radius)
+    slip_speed = np.sqrt(sx * sx + sy * sy)
+    travel = velocity[0] * forward[0] + velocity[1] * forward[1] + velocity[2] * forward[2]
+    spin = omega[0] * spin_axis[0] + omega[1] * spin_axis[1] + omega[2] * spin_axis[2]
+    roll_speed = max(abs(travel), abs(spin) * radius, 0.5)
+    direction = 1.0 if travel >= 0 else -1.0
+    edge = dxs[0]
+    for k in range(count):
+        edge = max(edge, dxs[k]) if direction > 0 else min(edge, dxs[k])
+    ux, uy = (sx / slip_speed, sy / slip_speed) if slip_speed > 1e-9 else (0.0, 0.0)
+    area = h * h
+    for k in range(count):
+        dx, dz, sigma = dxs[k], dzs[k], sigmas[k]
+        ox, oy, oz = dx * forward[0], dx * forward[1], -dz
+        j = slip_speed * (direction * edge - direction * dx) / roll_speed + 1e-9
+        tau = (cohesion + sigma * tan_phi) * (1 - np.exp(-j / janosi_k))
+        fn = sigma * area / radius  # along the inward normal −offset / radius
+        fx = -fn * ox - tau * area * ux
+        fy = -fn * oy - tau * area * uy
+        fz = -fn * oz
+        out[0] += fx
+        out[1] += fy
+        out[2] += fz
+        out[3] += oy * fz - oz * fy
+        out[4] += oz * fx - ox * fz
+        out[5] += ox * fy - oy * fx
+        out[6] += -fn * oz
+
+
+def reference(grid: SoilGrid, center: np.ndarray, axis: np.ndarray, velocity: np.ndarray,
+              omega: np.ndarray, radius: float, width: float) -> dict[str, Any]:  # fmt: skip
+    """`SoilGrid.wheel` written out in plain vectorized numpy, node by node as the module docstring says:
+    the readable version that the compiled footprint is tested and benchmarked against
+    (`scripts/bench_backend.py --soil-baseline`). Updates the grid's ruts.
+
+    Returns:
+        {"force", "torque", "normal", "sinkage"} as in `WheelContact`.
+    """
+    p = grid.params
+    h, up = p.grid, np.array([0.0, 0.0, 1.0])
+    zero = {"force": np.zeros(3), "torque": np.zeros(3), "normal": 0.0, "sinkage": 0.0}
+    bottom = center[2] - radius
+    if bottom > 0.005:
+        return zero
+    forward = np.cross(axis, up)
+    forward /= np.linalg.norm(forward)
+    left = np.cross(up, forward)
+    half_len = min(0.9 * radius, np.sqrt(max(2 * radius * (0.02 - bottom), 1e-6)))
+    extent = abs(forward[:2]) * half_len + abs(left[:2]) * width / 2
+    lo, hi = np.floor((center[:2] - extent) / h).astype(int), np.ceil((center[:2] + extent) / h).astype(int)
+    gi, gj = (
+        g.ravel()
+        for g in np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1), indexing="ij")
+    )
+    rel = np.stack([gi * h - center[0], gj * h - center[1]], axis=1)
+    dx, dy = rel @ forward[:2], rel @ left[:2]
+    inside = (np.abs(dx) < half_len) & (np.abs(dy) < width / 2)
+    if not inside.any():
+        return zero
+    gi, gj, dx = gi[inside], gj[inside], dx[inside]
+    dz = np.sqrt(radius**2 - dx**2)
+    z_wheel = center[2] - dz
+    z_plastic = grid.gather(gi, gj)
+    hit = z_wheel < z_plastic
+    if not hit.any():
+        return zero
+    gi, gj, dx, dz, z_wheel, z_plastic = gi[hit], gj[hit], dx[hit], dz[hit], z_wheel[hit], z_plastic[hit]
+    sinkage = np.maximum(-z_wheel, 0.0)
+    sigma = np.minimum(p.elastic_k * (z_plastic - z_wheel), (p.k_c / width + p.k_phi) * sinkage**p.n)
+    grid.scatter(gi, gj, np.minimum(z_plastic, z_wheel + sigma / p.elastic_k))  # yielding nodes sink
+    offsets = dx[:, None] * forward - dz[:, None] * up
+    sigma = np.maximum(sigma + p.damping * np.maximum(-(velocity + np.cross(omega, offsets))[:, 2], 0.0), 0.0)
+    f_normal = (sigma * h * h)[:, None] * (-offsets / radius)
+    slip = velocity + np.cross(omega, -radius * up)
+    slip[2] = 0.0
+    speed, travel = np.linalg.norm(slip), velocity @ forward
+    roll = max(abs(travel), abs(omega @ axis) * radius, 0.5)
+    sign = 1.0 if travel >= 0 else -1.0
+    behind = sign * (dx.max() if sign > 0 else dx.min()) - sign * dx
+    tau = (p.cohesion + sigma * np.tan(np.deg2rad(p.friction_angle_deg))) * (
+        1 - np.exp(-(speed * behind / roll + 1e-9) / p.janosi_k)
+    )
+    forces = f_normal - (tau * h * h)[:, None] * (slip / speed if speed > 1e-9 else 0.0)
+    return {"force": forces.sum(0), "torque": np.cross(offsets, forces).sum(0),
+            "normal": f_normal[:, 2].sum(), "sinkage": sinkage.max()}  # fmt: skip

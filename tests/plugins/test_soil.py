@@ -1,0 +1,57 @@
+"""The compiled soil footprint against the formulas written out in plain numpy (`soil.reference`), on
+the wheel states of a real soft-soil run and across tile borders: forces, torques, sinkage, ruts."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from plugins.vehicle import backend as vehicle
+from plugins.vehicle.soil import TILE, SoilGrid, SoilParams, reference
+
+
+class Checked(SoilGrid):
+    """A soil grid that checks every wheel call against `reference` on a copy of its ruts."""
+
+    calls: list[int] = []
+
+    def wheel(self, center, spin_axis, velocity, omega, radius, width):  # type: ignore[no-untyped-def]
+        twin = copy.deepcopy(self)
+        want = reference(twin, center, spin_axis, velocity, omega, radius, width)
+        got = super().wheel(center, spin_axis, velocity, omega, radius, width)
+        scale = max(1.0, float(np.abs(want["force"]).max()))
+        np.testing.assert_allclose(got.force, want["force"], rtol=1e-9, atol=1e-9 * scale)
+        np.testing.assert_allclose(got.torque, want["torque"], rtol=1e-9, atol=1e-9 * scale)
+        assert got.normal_force == pytest.approx(want["normal"], rel=1e-9, abs=1e-9 * scale)
+        assert got.sinkage == pytest.approx(want["sinkage"], rel=1e-12, abs=1e-15)
+        assert set(self.tiles) == set(twin.tiles)
+        for key, tile in twin.tiles.items():
+            np.testing.assert_allclose(self.tiles[key], tile, rtol=0, atol=1e-15)
+        Checked.calls.append(int(want["normal"] > 0))
+        return got
+
+
+def test_the_footprint_matches_the_formulas_on_a_soft_soil_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(vehicle, "SoilGrid", Checked)
+    Checked.calls.clear()
+    sim = vehicle.VehicleBackend(vehicle.VehicleParams(settle_s=0.3)).make(
+        vehicle.TerrainParams(terrain="soft_soil"), 0, 0.01
+    )
+    sim.reset()
+    for k in range(40):  # a launch, then a turn: both travel directions of the grid
+        sim.step(np.array([0.8 if k > 20 else 0.0, 1.0, 0.0]))
+    # The four wheels were in the soil at (nearly) every physics step, across tile borders too.
+    assert len(Checked.calls) > 600 and np.mean(Checked.calls) > 0.9
+    assert len(sim.soil.tiles) >= 2 and sim.soil.max_rut_depth() > 0.01  # type: ignore[attr-defined]
+
+
+def test_a_footprint_across_four_tiles_leaves_the_same_ruts() -> None:
+    grid, border = Checked(SoilParams()), TILE * SoilParams().grid  # the corner of four tiles
+    axis = np.array([np.sin(0.3), np.cos(0.3), 0.0])  # yawed 0.3 rad
+    Checked.calls.clear()
+    for k in range(3):  # sinking deeper each time, rolling and slipping over its own rut
+        center = np.array([border + 0.02 * k, border, 0.45 - 0.03 * k])
+        grid.wheel(center, axis, np.array([2.0, -0.6, -0.1]), np.array([-3.0, 8.0, 0.5]), 0.47, 0.32)
+    assert Checked.calls == [1, 1, 1] and len(grid.tiles) == 4 and grid.max_rut_depth() > 0.05
