@@ -155,8 +155,10 @@ class ProbeResult:
         }
 
 
-def probe_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
-    """``<runs>/<name>/probe-<NRD key>/``."""
+def probe_dir(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path | None = None) -> Path:
+    """``<runs>/<name>/probe-<NRD key>/``, or ``<nrd>/probe/`` for another training directory."""
+    if nrd is not None:
+        return Path(nrd) / "probe"
     return run_dir(spec, runs_dir) / f"probe-{train_key(spec)}"
 
 
@@ -199,7 +201,8 @@ def action_grid(projection: Projection, default: np.ndarray, levels: int) -> dic
 
 
 def run_probes(spec: AbstractionSpec, runs_dir: str | Path = "runs", seconds: float | None = None, levels: int = 2,
-               regimes: Sequence[str] | None = None, progress: Progress | None = None) -> ProbeResult:  # fmt: skip
+               regimes: Sequence[str] | None = None, progress: Progress | None = None,
+               nrd: Path | None = None) -> ProbeResult:  # fmt: skip
     """Hold every probe of the battery from rest and from a moving state, in the simulator and the NRD.
 
     Args:
@@ -209,10 +212,12 @@ def run_probes(spec: AbstractionSpec, runs_dir: str | Path = "runs", seconds: fl
         levels: Levels per side of each channel's default (`action_levels`).
         regimes: Regimes to probe; default: every training regime (not held out).
         progress: Told of each regime's progress.
+        nrd: Another training directory of this spec's NRD to probe (e.g. a refinement round's
+            ``nrd/``), its selected checkpoint; default: the spec's own (trained if missing).
 
     Raises:
-        UsageError: no model section, an unknown regime, a channel without a finite range, or a start
-            the simulator cannot reach.
+        UsageError: no model section, an unknown regime, a channel without a finite range, a start
+            the simulator cannot reach, or an `nrd` that is not a finished NRD of this spec's state.
     """
     if spec.model is None:
         raise UsageError(f"spec '{spec.name}' has no model section, so there is no NRD to probe")
@@ -225,12 +230,25 @@ def run_probes(spec: AbstractionSpec, runs_dir: str | Path = "runs", seconds: fl
     hold = min(MAX_SECONDS, spec.selection.horizons_s[0]) if seconds is None else seconds
     if hold < spec.sample_dt:
         raise UsageError(f"--seconds must be at least one sample ({spec.sample_dt:g} s), got {hold:g}")
-    nrd = train_dir(spec, runs_dir)
-    if not (nrd / "selection.json").is_file():
+    own = train_dir(spec, runs_dir)
+    if not (own / "selection.json").is_file():
         train(spec, runs_dir)
-    prep = prepare(spec, runs_dir, nrd)
-    checkpoint = selected_checkpoint(nrd)
-    model, _ = load_model(checkpoint, prep.meta)
+    prep = prepare(spec, runs_dir, own)
+    if nrd is None:
+        checkpoint = selected_checkpoint(own)
+        model, _ = load_model(checkpoint, prep.meta)
+    else:
+        if not (Path(nrd) / "selection.json").is_file():
+            raise UsageError(f"{nrd} is not a finished NRD training directory (it has no selection.json)")
+        checkpoint = selected_checkpoint(Path(nrd))
+        model, meta = load_model(checkpoint)
+        if (
+            meta.projection.state_names != prep.projection.state_names
+            or meta.normalization != prep.normalization
+        ):
+            raise UsageError(
+                f"the NRD in {nrd} was not trained on spec '{spec.name}''s state and normalization"
+            )
     backend = build_backend(spec)
     commands = backend.catalog().of_kind("command")
     default = default_commands(commands)[[commands.names.index(s) for s in prep.projection.action_signals]]

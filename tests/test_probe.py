@@ -126,3 +126,25 @@ def test_a_spec_without_a_model_is_one_sentence(tmp_path: Path) -> None:
     assert result.output.strip().splitlines() == [
         "error: spec 'toy' has no model section, so there is no NRD to probe"
     ]
+
+
+def test_another_training_directory_is_probed_into_its_own_folder(probed: dict[str, Any]) -> None:
+    runs = probed["dir"].parent.parent
+    spec = load_spec(SPEC, "smoke")
+    nrd = runs / "copied-nrd"
+    shutil.copytree(train_dir(spec, runs), nrd)
+    args = ["probe", str(SPEC), "-p", "smoke", "--runs", str(runs), "--regime", "flat", "--levels", "1",
+            "--seconds", "0.5", "--nrd", str(nrd)]  # fmt: skip
+    result = CliRunner().invoke(app, args, env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    data = json.loads((nrd / "probe" / "probe.json").read_text())
+    # The same NRD, so the same probes and errors as the spec's own directory gave.
+    assert [p["position_error"] for p in data["probes"]] == [
+        p["position_error"] for p in probed["data"]["probes"]
+    ]
+    (nrd / "selection.json").unlink()
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        f"error: {nrd} is not a finished NRD training directory (it has no selection.json)"
+    ]

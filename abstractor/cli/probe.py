@@ -48,6 +48,13 @@ def probe_command(
         typer.Option(help="Write the ranking PNG here, coverage.png beside it; default: probe.png."),
     ] = None,
     top: Annotated[int, typer.Option(help="Probes printed, worst first.")] = 15,
+    nrd: Annotated[
+        Path | None,
+        typer.Option(
+            help="Probe this training directory's selected NRD instead (e.g. a refine round's nrd/); "
+            "outputs go to its probe/."
+        ),
+    ] = None,
 ) -> None:
     """Hold every action alone and every pair of actions from rest and moving; rank where the NRD diverges.
 
@@ -65,8 +72,8 @@ def probe_command(
         def progress(what: str, done: int, total: int) -> None:
             bar.update(task, description=what, completed=done, total=total)
 
-        result = run_probes(resolved, runs_dir, seconds, levels, regime, progress)
-    paths = write_outputs(result, probe_dir(resolved, runs_dir), json_path, plot)
+        result = run_probes(resolved, runs_dir, seconds, levels, regime, progress, nrd)
+    paths = write_outputs(result, probe_dir(resolved, runs_dir, nrd), json_path, plot)
     unit = "m" if not result.positions[0].endswith("/std") else "σ"
     table = Table(
         title=f"NRD vs simulator: {len(result.outcomes)} probes held {result.seconds:g} s, "
