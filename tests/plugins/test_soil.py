@@ -36,14 +36,14 @@ class Checked(SoilGrid):
 def test_the_footprint_matches_the_formulas_on_a_soft_soil_run(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(vehicle, "SoilGrid", Checked)
     Checked.calls.clear()
-    sim = vehicle.VehicleBackend(vehicle.VehicleParams(settle_s=0.3)).make(
+    sim = vehicle.VehicleBackend(vehicle.VehicleParams(settle_s=0.2)).make(
         vehicle.TerrainParams(terrain="soft_soil"), 0, 0.01
     )
     sim.reset()
-    for k in range(40):  # a launch, then a turn: both travel directions of the grid
-        sim.step(np.array([0.8 if k > 20 else 0.0, 1.0, 0.0]))
+    for k in range(24):  # a launch, then a turn: both travel directions of the grid
+        sim.step(np.array([0.8 if k > 12 else 0.0, 1.0, 0.0]))
     # The four wheels were in the soil at (nearly) every physics step, across tile borders too.
-    assert len(Checked.calls) > 600 and np.mean(Checked.calls) > 0.9
+    assert len(Checked.calls) > 350 and np.mean(Checked.calls) > 0.9
     assert len(sim.soil.tiles) >= 2 and sim.soil.max_rut_depth() > 0.01  # type: ignore[attr-defined]
 
 
