@@ -129,3 +129,18 @@ def test_spearman() -> None:
     a = np.arange(10.0)
     assert spearman(a, a**3) == pytest.approx(1.0)
     assert spearman(a, -a) == pytest.approx(-1.0)
+
+
+def test_the_rounds_learner_params_are_checked_by_the_learner_plugin(tmp_path: Path) -> None:
+    for override, message in (
+        (
+            "refine.learner.iterations=0",
+            "refine.learner.iterations: input should be greater than or equal to 1",
+        ),
+        ("refine.learner.iteratons=5", "unknown key 'iteratons'; did you mean 'iterations'?"),
+    ):
+        result = CliRunner().invoke(
+            app, ["refine", str(HMMWV), "-p", "smoke", "--runs-dir", str(tmp_path), "-o", override]
+        )
+        assert result.exit_code == 2 and message in result.output, result.output
+    assert not list(tmp_path.iterdir())  # refused before anything ran
