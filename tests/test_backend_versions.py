@@ -22,8 +22,8 @@ PINNED = {
     # plugin name: (backend module, version, sha256 of its source files)
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
-        "2",
-        "8d1490b9a4bbff95733691bd76a4a0bebb9354f39f268e3c608daec2a39b63b4",
+        "3",
+        "d52c3e2a70d6d43ac0bffa7f097a38b659274b732851fc8ec770171b3efb0182",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",

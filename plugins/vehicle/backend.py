@@ -106,7 +106,7 @@ class VehicleBackend(Backend):
     """HMMWV-class 4WD vehicle in MuJoCo on flat, bumpy or SCM deformable-soil terrain."""
 
     regime_params = TerrainParams
-    version = "2"
+    version = "3"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG
