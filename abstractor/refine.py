@@ -15,9 +15,12 @@ Round r (1-based) starts from the policy and NRD of round r − 1 (round 0: the 
 3. **policy** — the spec's learner trains a policy in the new NRD (the spec's task and learner, unchanged).
 4. **transfer** — the spec's transfer batteries in the simulator.
 
-Each round's ``round.json`` (written last) holds its transfer summary, the open-loop err/dist of the NRD
-before and after on the slice's own trajectories (the error the policy met), and, for an ensemble, the
-per-regime Spearman correlation between the members' disagreement and the real one-step error on them.
+Each round's ``round.json`` (written last) holds its transfer summary; the open-loop err/dist on the
+slice's own trajectories (the error the policy met) of the NRD the policy was trained in (``before``: every
+slice episode, none of which it has seen) and, in ``held_out``, of that NRD and the round's NRD on the
+slice's validation episodes only (the round's NRD trained on the others, so only these score it out of
+sample); and, for an ensemble, the per-regime Spearman correlation between the members' disagreement and
+the real one-step error on every slice episode.
 A round with a ``round.json`` is reused; an interrupted round resumes stage by stage.
 """
 
@@ -252,6 +255,7 @@ def write_slice(path: Path, base: Dataset, episodes: Sequence[tuple[str, int, np
 
 
 def _episodes_of(dataset: Dataset, projection: Any, split: str | None = None) -> dict[str, Any]:
+    """Per regime, the loaded episodes of `dataset` (of one split, or all)."""
     cache = EpisodeCache(dataset, projection)
     return {
         r: load_episodes(cache, [e.id for e in dataset.select(split=split, regime=r)])
@@ -260,11 +264,13 @@ def _episodes_of(dataset: Dataset, projection: Any, split: str | None = None) ->
     }
 
 
-def trajectory_errors(spec: AbstractionSpec, checkpoint: Path, dataset: Dataset) -> dict[str, Any]:
-    """Open-loop err/dist of `checkpoint` on every episode of `dataset` (per regime and horizon), and
-    with an ensemble the Spearman correlation of its disagreement with its real one-step error."""
+def trajectory_errors(spec: AbstractionSpec, checkpoint: Path, dataset: Dataset,
+                      split: str | None = None) -> dict[str, Any]:  # fmt: skip
+    """Open-loop err/dist of `checkpoint` on the episodes of `dataset` (every one, or one split's) per
+    regime and horizon, and with an ensemble the Spearman correlation of its disagreement with its real
+    one-step error."""
     model, meta = load_model(checkpoint)
-    episodes = _episodes_of(dataset, meta.projection)
+    episodes = _episodes_of(dataset, meta.projection, split)
     report, _ = evaluate_rollouts(spec, model, meta.projection, meta.normalization, episodes)
     out: dict[str, Any] = {
         "err_per_distance": {
@@ -376,6 +382,7 @@ def refine(
         fresh = open_dataset(slice_path)
         t1 = time.perf_counter()
         before = trajectory_errors(spec, checkpoint, fresh)
+        before_val = trajectory_errors(spec, checkpoint, fresh, "val")
         nrd_dir = rdir / "nrd"
         nrd_dir.mkdir(parents=True, exist_ok=True)
         if not (nrd_dir / "normalization.json").is_file():
@@ -389,7 +396,7 @@ def refine(
                 init = previous.state_dict()
             fit(round_spec, prep, nrd_dir, init=init)
         new_checkpoint = selected_checkpoint(nrd_dir)
-        after = trajectory_errors(spec, new_checkpoint, fresh)
+        after_val = trajectory_errors(spec, new_checkpoint, fresh, "val")
         wall["nrd_s"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         say(f"round {r}: policy in the refined NRD ...")
@@ -406,7 +413,8 @@ def refine(
             "nrd_in": str(checkpoint), "nrd": str(new_checkpoint), "slice": str(slice_path),
             "policy_init": None if warm is None else str(warm), "learner_params": settings.learner,
             "slice_episodes": {reg_: len(fresh.select(regime=reg_)) for reg_ in fresh.regimes},
-            "before": before, "after": after, "transfer": _summary(result),
+            "before": before, "held_out": {"before": before_val, "after": after_val},
+            "transfer": _summary(result),
             "wall_s": {**wall, "total_s": time.perf_counter() - t0},
         }  # fmt: skip
         tmp = done.with_name(done.name + ".tmp")
@@ -429,7 +437,8 @@ TRANSFER_COLUMNS = ("median_xy_rmse", "completed", "completed_paper", "successes
 
 def round_rows(rounds: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
     """One row per round: the first battery's transfer columns per group, the slice's err/dist at the
-    longest horizon before and after the round's NRD, the Spearman calibration, and the wall time."""
+    longest horizon (by the NRD the policy was trained in on every slice episode; by it and by the round's
+    NRD on the slice's validation episodes), the Spearman calibration, and the wall time."""
     rows: list[dict[str, Any]] = []
     columns: list[str] = ["round"]
     for record in rounds:
@@ -439,8 +448,8 @@ def round_rows(rounds: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], 
             for column in TRANSFER_COLUMNS:
                 if column in values:
                     row[f"{group} {column}"] = values[column]
-        for label in ("before", "after"):
-            for regime, by_horizon in ((record.get(label) or {}).get("err_per_distance") or {}).items():
+        for label, scores in _scored(record):
+            for regime, by_horizon in (scores.get("err_per_distance") or {}).items():
                 if by_horizon:
                     horizon, value = max(by_horizon.items(), key=lambda kv: float(kv[0]))
                     row[f"{regime} err/dist {horizon} s {label}"] = value
@@ -454,6 +463,18 @@ def round_rows(rounds: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], 
     return rows, [*columns, "wall s"]
 
 
+def _scored(record: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    """(label, trajectory errors) of a round record: ``before`` on every slice episode, then the held-out
+    ``before val`` and ``after val``; a record written before the held-out split shows its ``after`` (on
+    every slice episode, the round's NRD trained on most of them) as ``after in-sample``."""
+    out = [("before", record.get("before") or {})]
+    held = record.get("held_out") or {}
+    out += [(f"{label} val", held[label]) for label in ("before", "after") if label in held]
+    if "after" in record:
+        out.append(("after in-sample", record["after"]))
+    return out
+
+
 def write_round_report(path: Path, spec_name: str, control: bool, rounds: Sequence[dict[str, Any]]) -> Path:
     """``report.html`` in the refinement's directory `path`: the per-round table."""
     from abstractor.report.html import table_html, write_report
@@ -462,8 +483,10 @@ def write_round_report(path: Path, spec_name: str, control: bool, rounds: Sequen
     title = f"{spec_name}: refinement{' (control)' if control else ''}"
     body = table_html(rows, columns) + (
         "<p>Transfer: the task's first battery. err/dist: open-loop, on the round's slice (the policy's "
-        "own simulator episodes), by the NRD the policy was trained in (before) and the round's NRD "
-        "(after). Spearman: members' disagreement against the real one-step error on the slice.</p>"
+        "own simulator episodes), by the NRD the policy was trained in (before: every slice episode) and, "
+        "on the slice's validation episodes only, by it (before val) and by the round's NRD, which "
+        "trained on the other slice episodes (after val). Spearman: members' disagreement against the "
+        "real one-step error on the slice.</p>"
     )
     return write_report(path, title, [("Rounds", body, [])])
 
@@ -488,10 +511,10 @@ def _line(record: dict[str, Any]) -> str:
     if rho:
         parts.append("Spearman(disagreement, one-step error) " +
                      ", ".join(f"{r} {v:.2f}" for r, v in rho.items()))  # fmt: skip
-    for label in ("before", "after"):
-        errs = record[label]["err_per_distance"]
+    for label, scores in _scored(record):
+        errs = scores.get("err_per_distance") or {}
         cells = [
             f"{r} {100 * max(d.items(), key=lambda kv: float(kv[0]))[1]:.1f} %" for r, d in errs.items() if d
         ]
-        parts.append(f"err/dist on the policy's own episodes {label}: {', '.join(cells)}")
+        parts.append(f"err/dist on the policy's own episodes {label}: {', '.join(cells) or '—'}")
     return f"round {record['round']}: " + "; ".join(parts)

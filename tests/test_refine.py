@@ -81,8 +81,13 @@ def test_a_round_adds_the_policys_simulator_episodes_as_a_slice(refined: tuple[P
         json.loads(line) for line in (out / "round-1" / "nrd" / "metrics.jsonl").read_text().splitlines()
     ]
     assert len(metrics) == spec.refine.epochs
-    for label in ("before", "after"):
-        assert set(record[label]["err_per_distance"]) == {"flat", "soft"}
+    assert set(record["before"]["err_per_distance"]) == {"flat", "soft"}
+    part = open_dataset(out / "round-1" / "slice" / "dataset.zarr")
+    held_out = {r for r in part.regimes if part.select(split="val", regime=r)}
+    assert held_out == {"flat", "soft"}  # every regime keeps a validation episode to score the round
+    for label in ("before", "after"):  # the round's NRD is scored only where it did not train
+        assert set(record["held_out"][label]["err_per_distance"]) == held_out
+    assert "after" not in record
     assert set(record["transfer"]) >= {"references"} and "flat" in record["transfer"]["references"]
     summary = json.loads((out / "refine.json").read_text())
     assert [r["round"] for r in summary["rounds"]] == [0, 1]
