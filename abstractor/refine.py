@@ -53,7 +53,7 @@ from abstractor.dynamics.train import fit, prepare, selected_checkpoint, train_d
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
 from abstractor.env.learn import history_length, learn, learn_in, learn_key, reference_length
-from abstractor.env.references import record_references
+from abstractor.env.references import record_references, recordings_dir
 from abstractor.env.task_env import TaskEnv
 from abstractor.env.transfer import load_policy, transfer
 from abstractor.errors import UsageError
@@ -144,9 +144,10 @@ class _RecordingBackend(Backend):
 
 def policy_episodes(
     spec: AbstractionSpec, projection: Any, model_context: int, policy_dir: Path, regimes: Sequence[str],
-    count: int, seed: int, noise: float,
+    count: int, seed: int, noise: float, cache: Path | None = None,
 ) -> list[tuple[str, int, np.ndarray, np.ndarray, bool]]:  # fmt: skip
-    """The policy in the simulator from `count` fresh rest-start references per regime, with noise.
+    """The policy in the simulator from `count` fresh rest-start references per regime, with noise
+    (the references' recordings read from, and written to, `cache`: `record_references`).
 
     Returns:
         Per episode: regime, scene seed, signals (T, n_signals), commands (T, n_commands), whether the
@@ -157,7 +158,7 @@ def policy_episodes(
     history = history_length(spec, model_context)
     length = reference_length(spec)
     segments = [s for r in regimes for s in record_references(spec, inner, projection, derived, r, count, length,
-                                                             history, seed)]  # fmt: skip
+                                                             history, seed, cache)]  # fmt: skip
     backend = _recording(inner)
     assert isinstance(backend, _RecordingBackend)
     provider = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), len(segments))
@@ -372,7 +373,8 @@ def refine(
                 episodes = _excitation_episodes(spec, regimes, settings.episodes_per_regime, r)
             else:
                 jobs = [(spec, base_prep.projection, _context(checkpoint), policy_dir, (regime,),
-                         settings.episodes_per_regime, settings.seed + r, settings.noise) for regime in regimes]  # fmt: skip
+                         settings.episodes_per_regime, settings.seed + r, settings.noise, recordings_dir(spec, runs_dir))
+                        for regime in regimes]  # fmt: skip
                 episodes = [e for chunk in _fan_out(jobs, spec.collection.workers) for e in chunk]
             key = f"{base_prep.dataset.collection_key}/{refine_key(spec, control)}/round-{r}"
             write_slice(slice_path, base_prep.dataset, episodes, key, "control" if control else "policy",

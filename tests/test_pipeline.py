@@ -143,6 +143,42 @@ def test_task_env_vector_api_on_the_simulator(smoke_run: tuple[Path, str]) -> No
     env.close()
 
 
+def test_rest_start_recordings_are_simulated_once_and_read_back_from_the_cache(
+    smoke_run: tuple[Path, str], tmp_path: Path
+) -> None:
+    runs, _ = smoke_run
+    spec = load_spec(SPEC, "smoke")
+    meta = read_meta(selected_checkpoint(train_dir(spec, runs)))
+    backend = build_backend(spec)
+    derived = derived_plugins(spec, meta.projection)
+    made: list[int] = []
+    make = backend.make
+    backend.make = lambda *args: (made.append(1), make(*args))[1]  # type: ignore[method-assign]
+    history, length = history_length(spec, int(meta.model_params["context"])), reference_length(spec)
+
+    def record(cache: Path | None) -> list:
+        return record_references(spec, backend, meta.projection, derived, "soft", 2, length, history, 7, cache)
+
+    def same(a: list, b: list) -> bool:
+        return [s.seed for s in a] == [s.seed for s in b] and all(
+            torch.equal(x.z, y.z) and torch.equal(x.a, y.a) and torch.equal(x.commands, y.commands)
+            and all(torch.equal(x.derived[k], y.derived[k]) for k in x.derived)
+            for x, y in zip(a, b, strict=True)
+        )  # fmt: skip
+
+    simulated = record(None)
+    made.clear()
+    cache = tmp_path / "recordings"
+    assert same(record(cache), simulated)
+    files = sorted(cache.glob("*.npz"))
+    assert len(files) == len(made) >= 2  # one file per simulation
+    made.clear()
+    assert same(record(cache), simulated) and not made  # nothing simulated again
+    files[0].write_bytes(b"not a recording")  # a damaged file is simulated again and rewritten
+    assert same(record(cache), simulated) and len(made) == 1
+    assert sorted(cache.glob("*")) == files
+
+
 def test_bench_measures_streaming_recompute_env_and_backend(
     smoke_run: tuple[Path, str], tmp_path: Path
 ) -> None:

@@ -8,8 +8,13 @@ replay the first `history − 1` commands, and the state equals the recording.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,6 +27,7 @@ from abstractor.dynamics.projection import Projection
 from abstractor.env.provider import Layout
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
+from abstractor.runs import KEY_LENGTH, canonical_json, run_dir
 from abstractor.spec import AbstractionSpec
 
 DerivedPlugins = Mapping[str, tuple[Derived, list[int]]]
@@ -90,6 +96,65 @@ def check_segments(segments: Sequence[Segment], layout: Layout, task: str, min_h
     return histories.pop()
 
 
+def recordings_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
+    """``<runs_dir>/<spec.name>/recordings``: the rest-start recordings cache (`record_references`)."""
+    return run_dir(spec, runs_dir) / "recordings"
+
+
+def _simulate(backend: Backend, params: Any, scene: int, sample_dt: float, cmds: np.ndarray) -> np.ndarray:
+    """Every sample of one rest-start recording (T, n_signals); no rows when the simulation went
+    unstable or ended before the last command."""
+    sim = backend.make(params, scene, sample_dt)
+    try:
+        sim.reset()
+        rows = [sim.read()]
+        for command in cmds[:-1]:
+            step = sim.step(command)
+            if step.unstable or step.terminated:
+                return np.zeros((0, len(rows[0])))
+            rows.append(sim.read())
+    finally:
+        sim.close()
+    return np.stack(rows)
+
+
+def _backend_identity(spec: AbstractionSpec, backend: Backend, params: Any) -> str:
+    """What a recording of one regime depends on besides its scene and commands."""
+    return canonical_json({
+        "plugin": spec.backend.plugin, "params": spec.backend.params, "version": str(backend.version),
+        "fingerprint": backend.fingerprint(params), "sample_dt": spec.sample_dt,
+    })  # fmt: skip
+
+
+def recording_key(identity: str, scene: int, commands: np.ndarray) -> str:
+    """The cache name of one recording: a hash of the backend's identity (plugin, params, version and
+    the regime's `Backend.fingerprint`), the scene seed and the exact commands."""
+    digest = hashlib.sha256(identity.encode())
+    digest.update(str(int(scene)).encode())
+    digest.update(np.ascontiguousarray(commands, dtype=np.float64).tobytes())
+    digest.update(str(commands.shape).encode())
+    return digest.hexdigest()[:KEY_LENGTH]
+
+
+def _cached(path: Path | None) -> np.ndarray | None:
+    """A cached recording, or None when there is none (a file that does not read back counts as none)."""
+    if path is None or not path.is_file():
+        return None
+    try:
+        with np.load(path) as data:
+            return np.asarray(data["signals"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+
+
+def _store(path: Path, signals: np.ndarray) -> None:
+    """Write one recording atomically (a killed write leaves no file under the final name)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.stem}.tmp-{os.getpid()}.npz")
+    np.savez(tmp, signals=signals)
+    os.replace(tmp, path)
+
+
 def integrate_all(derived: DerivedPlugins, z: torch.Tensor, a: torch.Tensor) -> dict[str, torch.Tensor]:
     """Derived outputs along one recording, starting at zero. z: (T, n), a: (T, m)."""
     channels = torch.cat([z, a], dim=-1).double()
@@ -144,11 +209,17 @@ def record_references(
     length: int,
     history: int,
     seed: int,
+    cache: Path | None = None,
 ) -> list[Segment]:
     """`count` rest-start recordings of `regime`, driven by the spec's excitation.
 
     Derived outputs that the spec maps to backend signals (`truth`) are read from the simulator,
     relative to the start; the others are integrated from the recorded states.
+
+    Args:
+        cache: A folder of simulator recordings (`recording_key`): a recording found there is read
+            instead of simulated again, a new one is written there. The recordings are the backend's
+            whole catalog, so one cache serves every projection of the same backend and regime.
     """
     if spec.collection is None:
         raise UsageError(f"spec '{spec.name}' has no collection section to draw reference maneuvers from")
@@ -161,6 +232,7 @@ def record_references(
     state_columns = catalog.indices(projection.state_signals)
     action_columns = [commands.names.index(s) for s in projection.action_signals]
     regime_index = list(spec.regimes).index(regime)
+    identity = _backend_identity(spec, backend, params) if cache is not None else None
     segments: list[Segment] = []
     attempt = 0
     while len(segments) < count:
@@ -174,21 +246,15 @@ def record_references(
                 f"the excitation's maneuvers in regime '{regime}' are shorter than a reference of "
                 f"{history} + {length} samples"
             )
-        sim = backend.make(params, scene, spec.sample_dt)
-        sim.reset()
-        rows = [sim.read()]
-        stable = True
-        for command in maneuver[: history + length - 1]:
-            step = sim.step(command)
-            if step.unstable or step.terminated:
-                stable = False
-                break
-            rows.append(sim.read())
-        sim.close()
-        if not stable:
-            continue
-        signals = np.stack(rows)
         cmds = maneuver[: history + length]
+        path = None if cache is None else cache / f"{recording_key(identity, scene, cmds)}.npz"
+        signals = _cached(path)
+        if signals is None:
+            signals = _simulate(backend, params, scene, spec.sample_dt, cmds)
+            if path is not None:
+                _store(path, signals)
+        if len(signals) == 0:  # unstable, or ended by the simulator
+            continue
         z = torch.from_numpy(signals[:, state_columns]).double()
         a = torch.from_numpy(cmds[:, action_columns]).double()
         outputs = integrate_all(derived, z, a)

@@ -38,7 +38,7 @@ from abstractor.dynamics.train import selected_checkpoint, train_dir
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
 from abstractor.env.learn import history_length, learn, learn_dir, learn_key, reference_length
-from abstractor.env.references import Segment, record_references
+from abstractor.env.references import Segment, record_references, recordings_dir
 from abstractor.env.rendering import missing_gl_context, render_error
 from abstractor.env.task_env import TaskEnv
 from abstractor.errors import UsageError
@@ -132,7 +132,8 @@ def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out
     starts: dict[str, list[Segment]] = {}
     for regime in regimes:
         starts[regime] = record_references(spec, backend, projection, derived, regime,
-                                           spec.transfer.references_per_regime, length, history, spec.transfer.seed)  # fmt: skip
+                                           spec.transfer.references_per_regime, length, history, spec.transfer.seed,
+                                           recordings_dir(spec, runs_dir))  # fmt: skip
     # Every task's evaluation params: deterministic per env, seeded by the battery's seed.
     evaluation: dict[str, object] = {"evaluation": True, "seed": spec.transfer.seed}
     probe = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), 1)
