@@ -19,6 +19,14 @@ name and renamed, so none is left half-written.
 
 The second form copies an ``abstractor bench SPEC --json BENCH_JSON`` output to
 ``<out>/<spec name>/bench.json`` with provenance.
+
+    python scripts/record_results.py SPEC [-p PROFILE] --refine [-o learner.params.seed=N]
+
+The third form records the finished rounds of ``abstractor refine SPEC`` and of its ``--control`` run
+(whichever have rounds) into ``<out>/<spec name>/refine/<profile>/seed-<PPO seed>/{refine,control}.json``:
+per round its transfer summaries, the slice's err/dist before and after (``held_out``: on the slice's
+validation episodes), the Spearman calibration and the wall times. ``-o`` takes only the learner's
+seed, the one setting the trust loop's acceptance varies.
 """
 
 from __future__ import annotations
@@ -284,6 +292,67 @@ def record_bench(spec_path: str, profile: str | None, bench: Path, out: Path, ar
     return [target]
 
 
+def learner_seed(spec: AbstractionSpec) -> int:
+    """The PPO seed of `spec`: its learner plugin's validated ``seed`` param (0 without one)."""
+    from abstractor import registry as reg
+    from abstractor.registry import validate_params
+
+    if spec.learner is None:
+        return 0
+    params = validate_params(reg.learners.get(spec.learner.plugin).params, spec.learner.params)
+    return int(getattr(params, "seed", 0))
+
+
+def _round_payload(record: dict[str, Any]) -> dict[str, Any]:
+    keep = ("round", "control", "transfer", "before", "held_out", "after", "slice_episodes",
+            "policy_init", "learner_params", "wall_s", "policy", "nrd")  # fmt: skip
+    return {k: record[k] for k in keep if k in record}
+
+
+def refine_rounds(spec: AbstractionSpec, runs: Path, control: bool) -> list[dict[str, Any]]:
+    """Round 0 (the base transfer) and every finished round of one refine run; [] without a round."""
+    from abstractor.refine import refine_dir
+
+    out = refine_dir(spec, runs, control)
+    finished = sorted(out.glob("round-*/round.json"), key=lambda p: int(p.parent.name.split("-")[1]))
+    if not finished:
+        return []
+    base = stage_dirs(spec, runs)["transfer"] / "transfer.json"
+    batteries = _read(base)["batteries"] if base.is_file() else {}
+    zero = {"round": 0, "control": control,
+            "transfer": {name: battery["summary"] for name, battery in batteries.items()}}  # fmt: skip
+    summary = out / "refine.json"
+    if summary.is_file():
+        zero = {**zero, **_read(summary)["rounds"][0]}
+    return [_round_payload(zero), *(_round_payload(_read(p)) for p in finished)]
+
+
+def record_refine(spec_path: str, profile: str | None, overrides: list[str], runs: Path, out: Path,
+                  argv: list[str]) -> list[Path]:  # fmt: skip
+    """Record the refine and control rounds of `spec_path`/`profile` (with the learner-seed override)."""
+    other = [o for o in overrides if not o.startswith("learner.params.seed=")]
+    if other:
+        raise RecordError(f"--refine records one PPO seed at a time; only -o learner.params.seed=N is "
+                          f"accepted, not {other}")  # fmt: skip
+    spec = load_spec(spec_path, profile, overrides)
+    seed = learner_seed(spec)
+    target = out / spec.name / "refine" / profile_name(profile) / f"seed-{seed}"
+    options = [spec_path, *(["-p", profile] if profile else []), *(x for o in overrides for x in ("-o", o))]
+    files: dict[Path, dict[str, Any]] = {}
+    for control, name in ((False, "refine"), (True, "control")):
+        rounds = refine_rounds(spec, runs, control)
+        if rounds:
+            command = "abstractor refine " + shlex.join([*options, *(["--control"] if control else [])])
+            prov = provenance(spec, spec_path, profile, command, argv)
+            files[target / f"{name}.json"] = {"provenance": prov, "ppo_seed": seed, "control": control,
+                                              "rounds": rounds}  # fmt: skip
+    if not files:
+        raise RecordError(f"no refine round of {spec_path} (profile {profile_name(profile)}, PPO seed {seed}) "
+                          f"is finished; run `abstractor refine {shlex.join(options)}` first")  # fmt: skip
+    write_all(files)
+    return list(files)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -294,9 +363,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--bench", type=Path, default=None, help="record this `abstractor bench --json` output instead"
     )
+    parser.add_argument(
+        "--refine", action="store_true", help="record the spec's `abstractor refine` rounds (and --control's)"
+    )
+    parser.add_argument("-o", "--override", action="append", default=[],
+                        help="with --refine: learner.params.seed=N (repeatable flag, one seed)")  # fmt: skip
     args = parser.parse_args(argv)
     try:
-        if args.bench is not None:
+        if args.override and not args.refine:
+            raise RecordError("-o is only for --refine (learner.params.seed=N)")
+        if args.refine:
+            written = record_refine(args.spec, args.profile, args.override, args.runs, args.out, argv)
+        elif args.bench is not None:
             written = record_bench(args.spec, args.profile, args.bench, args.out, argv)
         else:
             written = record_run(args.spec, args.profile, args.runs, args.out, argv)

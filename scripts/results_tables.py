@@ -60,6 +60,14 @@ class Results:
         path = self.root / spec / "bench.json"
         return json.loads(path.read_text()) if path.is_file() else None
 
+    def refine(self, spec: str, profile: str) -> dict[int, dict[str, dict[str, Any]]]:
+        """PPO seed → {"refine" | "control": the recorded rounds} of `spec`/`profile`'s refine runs."""
+        out: dict[int, dict[str, dict[str, Any]]] = {}
+        for path in sorted((self.root / spec / "refine" / profile).glob("seed-*/*.json")):
+            data = json.loads(path.read_text())
+            out.setdefault(int(data["ppo_seed"]), {})[path.stem] = data
+        return dict(sorted(out.items()))
+
     def recorded_runs(self) -> list[tuple[str, str]]:
         """Every (spec, profile) with a ``stages.json``, sorted (the README's specs and profiles first)."""
         found = {(p.parent.parent.name, p.parent.name) for p in self.root.glob("*/*/stages.json")}
@@ -194,6 +202,75 @@ def hmmwv_transfer(results: Results) -> list[str]:
     header = ["profile", "regime", "completed (task's rule)", "completed at 1 m", "paper at 1 m",
               "median XY RMSE (m)", "paper (m)"]  # fmt: skip
     return _compose(header, *_per_profile(results, "hmmwv", "transfer", rows_of))
+
+
+def _longest(by_horizon: dict[str, Any] | None) -> Any:
+    """The value at the longest horizon of a {horizon: value} mapping."""
+    if not by_horizon:
+        return None
+    return max(by_horizon.items(), key=lambda kv: float(kv[0]))[1]
+
+
+def _refine_cell(rmse: Any, completed: Any, total: Any) -> str:
+    return f"{num(rmse)} ({count(completed, total)})"
+
+
+def _slice_error(record: dict[str, Any]) -> str:
+    held = record.get("held_out") or {}
+    before = _get(held, "before", "err_per_distance") or {}
+    after = _get(held, "after", "err_per_distance") or {}
+    parts = [f"{regime} {pct(_longest(before.get(regime)))} → {pct(_longest(after.get(regime)))}"
+             for regime in regimes(before)]  # fmt: skip
+    return ", ".join(parts) or DASH
+
+
+def _mean(values: Sequence[Any]) -> Any:
+    return sum(values) / len(values) if values and all(_finite(v) for v in values) else None
+
+
+def _total(values: Sequence[Any]) -> Any:
+    return sum(values) if values and all(_finite(v) for v in values) else None
+
+
+def hmmwv_refine(results: Results) -> list[str]:
+    """Per PPO seed, run (base, refine or control) and round: the first battery's median XY RMSE with
+    the references completed at 1 m per regime, the slice's held-out err/dist before → after, the wall
+    time; then, for each run and round that two or more seeds recorded, the mean RMSE over the seeds
+    (and the references completed at 1 m summed over them)."""
+    rows: list[list[str]] = []
+    by_round: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
+    names: list[str] = []
+    for profile in results.profiles:
+        for seed, recorded in results.refine("hmmwv", profile).items():
+            for name in ("refine", "control"):
+                for record in (recorded.get(name) or {}).get("rounds", []):
+                    if record["round"] == 0 and name == "control" and "refine" in recorded:
+                        continue  # the refine run's round 0 is the same base
+                    summary = next(iter(record["transfer"].values()), {})
+                    names = names or regimes(summary)
+                    run = "base" if record["round"] == 0 else name
+                    wall = record.get("wall_s")
+                    cells = [_refine_cell(_get(summary, r, "median_xy_rmse"), _get(summary, r, "completed_paper"),
+                                          _get(summary, r, "references")) for r in names]  # fmt: skip
+                    rows.append([profile, str(seed), run, str(record["round"]), *cells,
+                                 _slice_error(record) if record["round"] else DASH,
+                                 num(wall.get("total_s") if isinstance(wall, dict) else None, 1, 1 / 60)])  # fmt: skip
+                    by_round.setdefault((profile, run, record["round"]), []).append(summary)
+    if not rows:
+        return [
+            "Not recorded yet: run `abstractor refine specs/hmmwv.yaml` and `abstractor refine "
+            "specs/hmmwv.yaml --control`, then `python scripts/record_results.py specs/hmmwv.yaml --refine`."
+        ]
+    for (profile, run, r), summaries in by_round.items():
+        if len(summaries) < 2:
+            continue
+        cells = [_refine_cell(_mean([_get(s, n, "median_xy_rmse") for s in summaries]),
+                              _total([_get(s, n, "completed_paper") for s in summaries]),
+                              _total([_get(s, n, "references") for s in summaries])) for n in names]  # fmt: skip
+        rows.append([profile, f"mean of {len(summaries)}", run, str(r), *cells, DASH, DASH])
+    header = ["profile", "PPO seed", "run", "round", *(f"{r}: median XY RMSE (m) (completed at 1 m)" for r in names),
+              "slice err/dist, held out: before → after", "wall (min)"]  # fmt: skip
+    return table(header, rows)
 
 
 def _nrd_rows(
@@ -441,6 +518,7 @@ BLOCKS: dict[str, Callable[[Results], list[str]]] = {
     "tracked-nrd": tracked_nrd,
     "arm-transfer": arm_transfer,
     "arm-nrd": arm_nrd,
+    "hmmwv-refine": hmmwv_refine,
     "throughput": throughput,
     "stage-times": stage_times,
 }

@@ -149,3 +149,42 @@ def test_the_rounds_learner_params_are_checked_by_the_learner_plugin(tmp_path: P
         )
         assert result.exit_code == 2 and message in result.output, result.output
     assert not list(tmp_path.iterdir())  # refused before anything ran
+
+
+def test_the_rounds_are_recorded_and_tabled_per_ppo_seed(
+    refined: tuple[Path, str, str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tests.test_results_tables import record, tables
+
+    runs, _, _ = refined
+    monkeypatch.chdir(ROOT)
+    out = tmp_path / "results"
+    args = ["specs/hmmwv.yaml", "-p", "smoke", "--runs", str(runs), "--out", str(out), "--refine"]
+    assert record.main([*args, "-o", "model.ensemble=2"]) == 1  # one PPO seed at a time, nothing else
+    assert record.main([*args, "-o", "learner.params.seed=3"]) == 1  # that seed never refined
+    assert not out.exists()
+    assert record.main(args) == 0
+    path = out / "hmmwv" / "refine" / "smoke" / "seed-0" / "refine.json"
+    data = json.loads(path.read_text())
+    assert [r["round"] for r in data["rounds"]] == [0, 1] and data["ppo_seed"] == 0
+    assert data["provenance"]["command"] == "abstractor refine specs/hmmwv.yaml -p smoke"
+    round_1 = json.loads((refine_dir(load_spec(HMMWV, "smoke"), runs) / "round-1" / "round.json").read_text())
+    assert data["rounds"][1]["transfer"] == round_1["transfer"]
+    # A second seed (its numbers shifted) gives a mean row over the two.
+    other = json.loads(path.read_text())
+    other["ppo_seed"] = 1
+    for record_ in other["rounds"]:
+        for row in record_["transfer"]["references"].values():
+            row["median_xy_rmse"] += 1.0
+    (out / "hmmwv" / "refine" / "smoke" / "seed-1").mkdir()
+    (out / "hmmwv" / "refine" / "smoke" / "seed-1" / "refine.json").write_text(json.dumps(other))
+    readme = tmp_path / "README.md"
+    readme.write_text("<!-- results: hmmwv-refine -->\n<!-- /results: hmmwv-refine -->\n")
+    assert tables.main(["--readme", str(readme), "--results", str(out), "--profiles", "smoke"]) == 0
+    text = readme.read_text()
+    flat = data["rounds"][1]["transfer"]["references"]["flat"]
+    own = f"{flat['median_xy_rmse']:.3f} ({flat['completed_paper']:g}/{flat['references']:g})"
+    mean = f"{flat['median_xy_rmse'] + 0.5:.3f} ({2 * flat['completed_paper']:g}/{2 * flat['references']:g})"
+    assert f"| smoke | 0 | refine | 1 | {own} |" in text
+    assert f"| smoke | mean of 2 | refine | 1 | {mean} |" in text
+    assert "| smoke | 0 | base | 0 |" in text and "| smoke | mean of 2 | base | 0 |" in text
