@@ -138,6 +138,14 @@ def transfer_sections(
         figures = task_cls.figures(name, battery["episodes"], summary, out) if task_cls is not None else []
         title = "Closed-loop transfer in the simulator" + ("" if len(batteries) == 1 else f": {name}")
         sections.append((title, table_html(rows, columns), figures))
+    nrd = data.get("nrd_battery")
+    if nrd is not None:
+        rows = [{"group": group, **values} for group, values in nrd["summary"].items()]
+        columns = list(dict.fromkeys(k for row in rows for k in row))
+        note = (f"<p>The {nrd['battery']} battery from the same starts, with the same policy, task and shield, "
+                f"inside the NRD the policy was trained in ({nrd['nrd']}): the gap to the simulator's table is "
+                "what the NRD got wrong where the policy went.</p>")  # fmt: skip
+        sections.append(("The same battery inside the NRD", note + table_html(rows, columns), []))
     return sections
 
 

@@ -318,6 +318,12 @@ def _summary(path: Path) -> dict[str, Any]:
     return {name: battery["summary"] for name, battery in data["batteries"].items()}
 
 
+def _summary_in_nrd(path: Path) -> dict[str, Any] | None:
+    """The first battery's summary inside the policy's NRD (`transfer.nrd_battery`), if it ran."""
+    nrd = json.loads(path.read_text()).get("nrd_battery")
+    return None if nrd is None else {nrd["battery"]: nrd["summary"]}
+
+
 def refine(
     spec: AbstractionSpec,
     runs_dir: str | Path = "runs",
@@ -346,7 +352,8 @@ def refine(
     say(f"refine {'(control) ' if control else ''}{spec.name}: {rounds} round(s), "
         f"{settings.episodes_per_regime} episodes per regime ({', '.join(regimes)}) each, into {out}")  # fmt: skip
     summary: list[dict[str, Any]] = [{"round": 0, "policy": str(base_policy), "nrd": str(selected_checkpoint(base_nrd)),
-                                      "transfer": _summary(base_transfer), "wall_s": time.perf_counter() - started}]  # fmt: skip
+                                      "transfer": _summary(base_transfer), "transfer_in_nrd": _summary_in_nrd(base_transfer),
+                                      "wall_s": time.perf_counter() - started}]  # fmt: skip
     policy_dir, checkpoint = base_policy, selected_checkpoint(base_nrd)
     slices: list[Path] = []
     epochs = settings.epochs or spec.training.epochs
@@ -416,7 +423,7 @@ def refine(
             "policy_init": None if warm is None else str(warm), "learner_params": settings.learner,
             "slice_episodes": {reg_: len(fresh.select(regime=reg_)) for reg_ in fresh.regimes},
             "before": before, "held_out": {"before": before_val, "after": after_val},
-            "transfer": _summary(result),
+            "transfer": _summary(result), "transfer_in_nrd": _summary_in_nrd(result),
             "wall_s": {**wall, "total_s": time.perf_counter() - t0},
         }  # fmt: skip
         tmp = done.with_name(done.name + ".tmp")

@@ -150,7 +150,7 @@ def transfer_payload(path: Path) -> dict[str, Any]:
     batteries = data.get("batteries") or {
         "references": {"episodes": data["references"], "summary": data["summary"]}
     }
-    return {
+    payload: dict[str, Any] = {
         "batteries": {
             name: {
                 **{k: v for k, v in b.items() if k != "episodes"},
@@ -159,6 +159,10 @@ def transfer_payload(path: Path) -> dict[str, Any]:
             for name, b in batteries.items()
         }
     }
+    nrd = data.get("nrd_battery")
+    if nrd is not None:  # the first battery inside the policy's NRD
+        payload["nrd_battery"] = {**nrd, "episodes": [_slim(e) for e in nrd["episodes"]]}
+    return payload
 
 
 def _epoch_row(record: dict[str, Any]) -> dict[str, Any]:
@@ -304,7 +308,7 @@ def learner_seed(spec: AbstractionSpec) -> int:
 
 
 def _round_payload(record: dict[str, Any]) -> dict[str, Any]:
-    keep = ("round", "control", "transfer", "before", "held_out", "after", "slice_episodes",
+    keep = ("round", "control", "transfer", "transfer_in_nrd", "before", "held_out", "after", "slice_episodes",
             "policy_init", "learner_params", "wall_s", "policy", "nrd")  # fmt: skip
     return {k: record[k] for k in keep if k in record}
 

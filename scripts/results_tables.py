@@ -184,6 +184,7 @@ def hmmwv_transfer(results: Results) -> list[str]:
 
     def rows_of(profile: str, data: dict[str, Any]) -> list[list[str]]:
         summary = _get(data, "batteries", "references", "summary") or {}
+        in_nrd = _get(data, "nrd_battery", "summary") or {}
         out = []
         for regime in regimes(summary):
             row = summary[regime]
@@ -196,11 +197,12 @@ def hmmwv_transfer(results: Results) -> list[str]:
                 count(_get(paper, "completed", regime), paper.get("references")),
                 num(row.get("median_xy_rmse")),
                 num(_get(paper, "median_xy_rmse_m", regime)),
+                num(_get(in_nrd, regime, "median_xy_rmse")),
             ])  # fmt: skip
         return out
 
     header = ["profile", "regime", "completed (task's rule)", "completed at 1 m", "paper at 1 m",
-              "median XY RMSE (m)", "paper (m)"]  # fmt: skip
+              "median XY RMSE (m)", "paper (m)", "same starts in the NRD (m)"]  # fmt: skip
     return _compose(header, *_per_profile(results, "hmmwv", "transfer", rows_of))
 
 

@@ -45,10 +45,24 @@ def test_run_writes_every_stage_and_the_report(smoke_run: tuple[Path, str]) -> N
     assert set(transfer["summary"]) == {"flat", "soft", "bumpy"}
     assert all(s["references"] == 2 for s in transfer["summary"].values())
     assert all(np.isfinite(r["xy_rmse"]) for r in transfer["references"])
+    # The first battery again, inside the NRD the policy was trained in (named by the policy's done.json).
+    nrd = transfer["nrd_battery"]
+    trained_in = selected_checkpoint(train_dir(spec, runs))
+    assert nrd["battery"] == "references" and Path(nrd["nrd"]) == trained_in
+    assert json.loads((policy / "done.json").read_text())["nrd"] == str(trained_in)
+    assert set(nrd["summary"]) == set(transfer["summary"]) and len(nrd["episodes"]) == len(
+        transfer["references"]
+    )
+    assert [(e["regime"], e["seed"]) for e in nrd["episodes"]] == [
+        (e["regime"], e["seed"]) for e in transfer["references"]
+    ]
+    assert all(np.isfinite(e["xy_rmse"]) for e in nrd["episodes"])
+    assert [e["xy_rmse"] for e in nrd["episodes"]] != [e["xy_rmse"] for e in transfer["references"]]
     report = next(runs.glob("hmmwv/report-*/report.html"))
     page = report.read_text()
     assert "Closed-loop transfer" in page and "Throughput" in page and "transfer_bars.png" in page
     assert "Rendered frames of transfer rollouts" in page and list(report.parent.glob("frames/*.png"))
+    assert "The same battery inside the NRD" in page
 
 
 def test_run_again_reuses_every_stage_and_redo_reruns_from_the_stage(smoke_run: tuple[Path, str]) -> None:
@@ -157,7 +171,9 @@ def test_rest_start_recordings_are_simulated_once_and_read_back_from_the_cache(
     history, length = history_length(spec, int(meta.model_params["context"])), reference_length(spec)
 
     def record(cache: Path | None) -> list:
-        return record_references(spec, backend, meta.projection, derived, "soft", 2, length, history, 7, cache)
+        return record_references(
+            spec, backend, meta.projection, derived, "soft", 2, length, history, 7, cache
+        )
 
     def same(a: list, b: list) -> bool:
         return [s.seed for s in a] == [s.seed for s in b] and all(

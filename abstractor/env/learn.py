@@ -205,12 +205,12 @@ def learn_in(
         set_progress(progress)
     started = time.perf_counter()
     steps_before = env.total_steps
-    checkpoint = learner.learn(RslRlVecEnv(env), out / "learner", init)
+    learned = learner.learn(RslRlVecEnv(env), out / "learner", init)
     if set_progress is None:  # no per-iteration callback: the whole run is one window
         monitor.iteration("all")
     elapsed = time.perf_counter() - started
     transitions = (env.total_steps - steps_before) * env.num_envs
-    exports = learner.export(checkpoint, out)
+    exports = learner.export(learned, out)
     throughput = {
         "policy_steps_per_s": transitions / elapsed,
         "dynamics_steps_per_s": transitions * task.action_repeat / elapsed,
@@ -219,6 +219,6 @@ def learn_in(
     }
     (out / "throughput.json").write_text(json.dumps(throughput, indent=2))
     (out / "done.json").write_text(
-        json.dumps({"checkpoint": str(checkpoint), "exports": [str(p) for p in exports]})
+        json.dumps({"checkpoint": str(learned), "exports": [str(p) for p in exports], "nrd": str(checkpoint)})
     )
     return out

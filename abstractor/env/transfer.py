@@ -10,6 +10,10 @@ ends it (its own contact or limit checks) or it fails. What an episode and a bat
 task's to say (`Task.summarize_episode`, `Task.summarize_battery`): tracking errors for a tracking
 task, success and closest approach for a goal task.
 
+The first battery also runs, from the same starts and with the same policy, task and shield, inside
+the NRD the policy was trained in (``nrd_battery`` in ``transfer.json``): the gap between the two is
+what the surrogate got wrong where the policy went, the rest is the policy's own tracking.
+
 Writes ``<runs>/<name>/transfer-<key>/``: ``transfer.json`` and ``frames/`` (rendered frames). The
 directory appears complete or not at all (written under a temporary name, then renamed), and a
 complete one is reused.
@@ -33,7 +37,7 @@ from abstractor import registry as reg
 from abstractor.contracts.backend import Simulation
 from abstractor.contracts.shield import Shield
 from abstractor.data.metadata import collection_key
-from abstractor.dynamics.checkpoint import read_meta
+from abstractor.dynamics.checkpoint import load_model, read_meta
 from abstractor.dynamics.train import selected_checkpoint, train_dir
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
@@ -165,7 +169,53 @@ def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out
         }
     first = next(iter(out["batteries"].values()))
     out["references"], out["summary"] = first["episodes"], first["summary"]
+    checkpoint = policy_nrd(spec, runs_dir, policy_dir)
+    if checkpoint is not None:
+        battery = batteries[0]
+        segments = [s for r in (battery.regimes or regimes) for s in starts[r]]
+        if battery.num_envs is not None:
+            segments = segments[: battery.num_envs]
+        out["nrd_battery"] = nrd_battery(spec, checkpoint, policy, battery.name, segments,
+                                         {**evaluation, **battery.overrides}, shields[0])  # fmt: skip
     (out_dir / "transfer.json").write_text(json.dumps(out, indent=2))
+
+
+def policy_nrd(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path) -> Path | None:
+    """The NRD checkpoint `policy_dir` was trained in: its ``done.json`` names it; a policy stage
+    without the name is the spec's own (its selected NRD) or unknown (None)."""
+    done = Path(policy_dir) / "done.json"
+    recorded = json.loads(done.read_text()).get("nrd") if done.is_file() else None
+    if recorded is not None:
+        return Path(recorded) if Path(recorded).is_file() else None
+    if Path(policy_dir).resolve() == learn_dir(spec, runs_dir).resolve():
+        return selected_checkpoint(train_dir(spec, runs_dir))
+    return None
+
+
+@torch.no_grad()
+def nrd_battery(
+    spec: AbstractionSpec,
+    checkpoint: Path,
+    policy: Any,
+    name: str,
+    segments: list[Segment],
+    params: dict[str, Any],
+    shield: Shield | None,
+) -> dict[str, Any]:
+    """Battery `name` run inside the NRD `checkpoint` instead of the simulator (members' mean for an
+    ensemble): the same starts, task params and shield; the summary is the task's, as in the simulator."""
+    from abstractor.env.nrd_provider import NRDProvider
+
+    assert spec.learner is not None
+    model, meta = load_model(checkpoint)
+    derived = derived_plugins(spec, meta.projection)
+    provider = NRDProvider(model, meta.projection, meta.normalization, derived, tuple(spec.regimes),
+                           len(segments), spec.sample_dt, context=spec.learner.nrd_context)  # fmt: skip
+    task = build_task(spec, provider.layout, segments, len(segments), params)
+    env = TaskEnv(task, provider, shield, auto_reset=False)
+    episodes = run_battery(env, policy, segments)
+    return {"battery": name, "nrd": str(checkpoint), "episodes": episodes,
+            "summary": task.summarize_battery(name, episodes)}  # fmt: skip
 
 
 def battery_shield(spec: AbstractionSpec, battery: str, overrides: dict[str, Any]) -> Shield | None:
