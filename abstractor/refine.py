@@ -47,8 +47,7 @@ from abstractor.data.episodes import EpisodeRunner, val_ranks
 from abstractor.data.reader import Dataset, open_dataset
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.ensemble import Ensemble, disagreement
-from abstractor.dynamics.evaluate import evaluate_rollouts, load_episodes, teacher_forced_windows
-from abstractor.dynamics.sampler import EpisodeCache
+from abstractor.dynamics.evaluate import dataset_episodes, evaluate_rollouts, teacher_forced_windows
 from abstractor.dynamics.train import fit, prepare, selected_checkpoint, train_dir
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
@@ -255,23 +254,13 @@ def write_slice(path: Path, base: Dataset, episodes: Sequence[tuple[str, int, np
     writer.finish(records, {**attrs, "complete": True, "episodes": len(records), "regimes": regimes})
 
 
-def _episodes_of(dataset: Dataset, projection: Any, split: str | None = None) -> dict[str, Any]:
-    """Per regime, the loaded episodes of `dataset` (of one split, or all)."""
-    cache = EpisodeCache(dataset, projection)
-    return {
-        r: load_episodes(cache, [e.id for e in dataset.select(split=split, regime=r)])
-        for r in dataset.regimes
-        if dataset.select(split=split, regime=r)
-    }
-
-
 def trajectory_errors(spec: AbstractionSpec, checkpoint: Path, dataset: Dataset,
                       split: str | None = None) -> dict[str, Any]:  # fmt: skip
     """Open-loop err/dist of `checkpoint` on the episodes of `dataset` (every one, or one split's) per
     regime and horizon, and with an ensemble the Spearman correlation of its disagreement with its real
     one-step error."""
     model, meta = load_model(checkpoint)
-    episodes = _episodes_of(dataset, meta.projection, split)
+    episodes = dataset_episodes(dataset, meta.projection, split)
     report, _ = evaluate_rollouts(spec, model, meta.projection, meta.normalization, episodes)
     out: dict[str, Any] = {
         "err_per_distance": {

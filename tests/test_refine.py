@@ -193,3 +193,28 @@ def test_the_rounds_are_recorded_and_tabled_per_ppo_seed(
     assert f"| smoke | 0 | refine | 1 | {own} |" in text
     assert f"| smoke | mean of 2 | refine | 1 | {mean} |" in text
     assert "| smoke | 0 | base | 0 |" in text and "| smoke | mean of 2 | base | 0 |" in text
+
+
+def test_evaluate_scores_an_nrd_on_a_slice_as_the_round_did(
+    refined: tuple[Path, str, str], tmp_path: Path
+) -> None:
+    runs, _, _ = refined
+    out = refine_dir(load_spec(HMMWV, "smoke"), runs)
+    record = json.loads((out / "round-1" / "round.json").read_text())
+    part = out / "round-1" / "slice" / "dataset.zarr"
+    args = ["evaluate", str(HMMWV), "-p", "smoke", "--runs-dir", str(runs), "--checkpoint", record["nrd_in"]]
+    result = CliRunner().invoke(app, [*args, "--data", str(part), "--json", str(tmp_path / "eval.json")])
+    assert result.exit_code == 0, result.output
+    on_slice = json.loads((tmp_path / "eval.json").read_text())["results"][f"{part} (all episodes)"]
+    assert {r: v["err_per_distance"] for r, v in on_slice.items()} == record["before"]["err_per_distance"]
+    result = CliRunner().invoke(
+        app, [*args, "--data", str(part), "--split", "val", "--json", str(tmp_path / "v.json")]
+    )
+    assert result.exit_code == 0, result.output
+    on_val = json.loads((tmp_path / "v.json").read_text())["results"][f"{part} (val episodes)"]
+    assert {r: v["err_per_distance"] for r, v in on_val.items()} == record["held_out"]["before"][
+        "err_per_distance"
+    ]
+    result = CliRunner().invoke(app, [*args, "--data", str(tmp_path)])  # not a dataset
+    assert result.exit_code != 0 and "Traceback" not in result.output
+    assert len(result.output.strip().splitlines()) == 1, result.output

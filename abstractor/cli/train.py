@@ -80,15 +80,42 @@ def evaluate_command(
     override: OverrideOpt = None,
     runs_dir: RunsOpt = Path("runs"),
     checkpoint: Annotated[Path | None, typer.Option(help="A checkpoint; default: the selected one.")] = None,
+    data: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--data",
+            help="Also evaluate on this dataset.zarr (e.g. a refine round's slice: the policy's own "
+            "simulator episodes); repeatable.",
+        ),
+    ] = None,
+    split: Annotated[
+        str, typer.Option(help="With --data: the episodes evaluated, train, val or all.")
+    ] = "all",
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="Write every table's numbers here (JSON).")
+    ] = None,
 ) -> None:
     """Evaluate a trained NRD: one-step error and open-loop err/dist per regime and horizon."""
-    report(load_spec(spec, profile, override or []), runs_dir, checkpoint)
+    if split not in ("train", "val", "all"):
+        raise typer.BadParameter(f"--split must be train, val or all, not '{split}'")
+    report(load_spec(spec, profile, override or []), runs_dir, checkpoint, data or [], split, json_path)
 
 
-def report(resolved: AbstractionSpec, runs_dir: Path, checkpoint: Path | None) -> None:
-    """Print the level-1 and level-2 table of a checkpoint and write the rollout PNG."""
-    from abstractor.dynamics.evaluate import evaluate_rollouts, one_step_errors
+def report(
+    resolved: AbstractionSpec,
+    runs_dir: Path,
+    checkpoint: Path | None,
+    data: list[Path] | None = None,
+    split: str = "all",
+    json_path: Path | None = None,
+) -> None:
+    """Print the level-1 and level-2 table of a checkpoint on the spec's evaluation episodes (and on
+    the episodes of every dataset in `data`) and write the rollout PNG."""
+    from abstractor.data.reader import open_dataset
+    from abstractor.dynamics.checkpoint import load_model
+    from abstractor.dynamics.evaluate import dataset_episodes, evaluate_rollouts, one_step_errors
     from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
+    from abstractor.errors import UsageError
     from abstractor.report.plots import rollout_figure
 
     out = train_dir(resolved, runs_dir)
@@ -96,30 +123,65 @@ def report(resolved: AbstractionSpec, runs_dir: Path, checkpoint: Path | None) -
         selected_checkpoint(out)  # fails fast, before any collection, when nothing was trained
     prep = prepare(resolved, runs_dir, out if (out / "normalization.json").is_file() else None)
     path = checkpoint or selected_checkpoint(out)
-    from abstractor.dynamics.checkpoint import load_model
-
     model, meta = load_model(path, prep.meta)
+    sources: list[tuple[str, dict]] = [("the spec's evaluation episodes", dict(prep.eval_episodes))]
+    for extra in data or []:
+        dataset = open_dataset(extra)
+        names = set(dataset.catalog.names) | set(dataset.command_names)
+        missing = [
+            s for s in (*meta.projection.state_signals, *meta.projection.action_signals) if s not in names
+        ]
+        if missing:
+            raise UsageError(f"{extra} lacks the signals {missing} that the NRD {path} reads")
+        episodes = dataset_episodes(dataset, meta.projection, None if split == "all" else split)
+        if not episodes:
+            raise UsageError(f"{extra} has no {split} episodes")
+        sources.append((f"{extra} ({split} episodes)", episodes))
     t = resolved.training
-    one_step = one_step_errors(model, prep.projection, meta.normalization, prep.eval_episodes, prep.weights,
-                               t.loss, t.huber_delta, dt=resolved.sample_dt)  # fmt: skip
-    report, traces = evaluate_rollouts(
-        resolved, model, prep.projection, meta.normalization, prep.eval_episodes
-    )
-    table = Table(title=f"evaluation of {path}")
-    table.add_column("regime")
-    table.add_column("one-step loss", justify="right")
-    for horizon in resolved.selection.horizons_s:
-        table.add_column(f"err/dist @ {horizon:g} s", justify="right")
-        table.add_column(f"traj RMSE @ {horizon:g} s", justify="right")
-    for regime in prep.eval_regimes:
-        row = [regime, f"{one_step.get(regime, {}).get('loss', float('nan')):.4f}"]
+    results: dict[str, dict] = {}
+    traces = None
+    for label, episodes in sources:
+        one_step = one_step_errors(model, prep.projection, meta.normalization, episodes, prep.weights,
+                                   t.loss, t.huber_delta, dt=resolved.sample_dt)  # fmt: skip
+        rollouts, run_traces = evaluate_rollouts(
+            resolved, model, prep.projection, meta.normalization, episodes
+        )
+        traces = traces if traces is not None else run_traces
+        table = Table(title=f"evaluation of {path} on {label}")
+        table.add_column("regime")
+        table.add_column("episodes", justify="right")
+        table.add_column("one-step loss", justify="right")
         for horizon in resolved.selection.horizons_s:
-            row += [
-                f"{100 * report.err_per_distance[regime][horizon]:.2f} %",
-                f"{report.traj_rmse[regime][horizon]:.2f} m",
+            table.add_column(f"err/dist @ {horizon:g} s", justify="right")
+            table.add_column(f"traj RMSE @ {horizon:g} s", justify="right")
+        rows: dict[str, dict] = {}
+        for regime in episodes:
+            if regime not in rollouts.err_per_distance:
+                continue
+            row = [
+                regime,
+                str(len(episodes[regime].ids)),
+                f"{one_step.get(regime, {}).get('loss', float('nan')):.4f}",
             ]
-        table.add_row(*row)
-    console.print(table)
-    console.print(f"balanced score S = {report.score:.4f}")
+            for horizon in resolved.selection.horizons_s:
+                row += [
+                    f"{100 * rollouts.err_per_distance[regime][horizon]:.2f} %",
+                    f"{rollouts.traj_rmse[regime][horizon]:.2f} m",
+                ]
+            table.add_row(*row)
+            rows[regime] = {
+                "episodes": len(episodes[regime].ids),
+                "one_step_loss": one_step.get(regime, {}).get("loss"),
+                "err_per_distance": {str(h): v for h, v in rollouts.err_per_distance[regime].items()},
+                "traj_rmse": {str(h): v for h, v in rollouts.traj_rmse[regime].items()},
+            }
+        console.print(table)
+        results[label] = rows
+        if label == sources[0][0]:
+            console.print(f"balanced score S = {rollouts.score:.4f}")
     figure = rollout_figure(traces, prep.projection.state_names, out / "rollout.png", ("vx", "wz", "Fz_fl"))
     console.print(f"wrote {figure}", highlight=False)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps({"checkpoint": str(path), "results": results}, indent=2))
+        console.print(f"wrote {json_path}", highlight=False)

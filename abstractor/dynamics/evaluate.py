@@ -74,6 +74,17 @@ def load_episodes(cache: EpisodeCache, ids: Sequence[int]) -> EvalEpisodes:
 
 
 @torch.no_grad()
+def dataset_episodes(dataset: Dataset, projection: Projection, split: str | None = None) -> dict[str, EvalEpisodes]:
+    """Per regime, every episode of `dataset` (of one split, or all) loaded through `projection`."""
+    cache = EpisodeCache(dataset, projection)
+    out = {}
+    for regime in dataset.regimes:
+        ids = [e.id for e in dataset.select(split=split, regime=regime)]
+        if ids:
+            out[regime] = load_episodes(cache, ids)
+    return out
+
+
 def open_loop(
     model: DynamicsModel,
     norm: Normalization,
