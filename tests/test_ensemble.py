@@ -191,3 +191,31 @@ def test_calibration_ranks_every_teacher_forced_position(trained: tuple[Abstract
                 error.append(((outputs.mean(0).numpy() - target) ** 2).mean(-1) ** 0.5)
         expected = spearman(np.concatenate(spread), np.concatenate(error))
         assert -1.0 <= got[regime] <= 1.0 and got[regime] == pytest.approx(expected, abs=1e-3)
+
+
+def test_evaluate_prints_an_ensembles_calibration(
+    trained: tuple[AbstractionSpec, Path, Path], tmp_path: Path
+) -> None:
+    from typer.testing import CliRunner
+
+    from abstractor.cli.main import app
+    from abstractor.refine import calibration
+
+    spec, runs, nrd = trained
+    args = [
+        "evaluate",
+        str(TOY_NRD),
+        "-o",
+        "model.ensemble=3",
+        "-o",
+        "model.bootstrap=true",
+        "--runs-dir",
+        str(runs),
+    ]
+    result = CliRunner().invoke(app, [*args, "--json", str(tmp_path / "eval.json")])
+    assert result.exit_code == 0, result.output
+    assert "Spearm" in result.output, result.output  # the column (its header may be cut to the width)
+    rows = json.loads((tmp_path / "eval.json").read_text())["results"]["the spec's evaluation episodes"]
+    model, meta = load_model(selected_checkpoint(nrd))
+    expected = calibration(model, meta, None, prepare(spec, runs).eval_episodes)
+    assert {r: v["spearman"] for r, v in rows.items()} == expected

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -113,9 +113,11 @@ def report(
     the episodes of every dataset in `data`) and write the rollout PNG."""
     from abstractor.data.reader import open_dataset
     from abstractor.dynamics.checkpoint import load_model
+    from abstractor.dynamics.ensemble import Ensemble
     from abstractor.dynamics.evaluate import dataset_episodes, evaluate_rollouts, one_step_errors
     from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
     from abstractor.errors import UsageError
+    from abstractor.refine import calibration
     from abstractor.report.plots import rollout_figure
 
     out = train_dir(resolved, runs_dir)
@@ -124,7 +126,9 @@ def report(
     prep = prepare(resolved, runs_dir, out if (out / "normalization.json").is_file() else None)
     path = checkpoint or selected_checkpoint(out)
     model, meta = load_model(path, prep.meta)
-    sources: list[tuple[str, dict]] = [("the spec's evaluation episodes", dict(prep.eval_episodes))]
+    sources: list[tuple[str, dict, Any]] = [
+        ("the spec's evaluation episodes", dict(prep.eval_episodes), prep.dataset)
+    ]
     for extra in data or []:
         dataset = open_dataset(extra)
         names = set(dataset.catalog.names) | set(dataset.command_names)
@@ -136,17 +140,19 @@ def report(
         episodes = dataset_episodes(dataset, meta.projection, None if split == "all" else split)
         if not episodes:
             raise UsageError(f"{extra} has no {split} episodes")
-        sources.append((f"{extra} ({split} episodes)", episodes))
+        sources.append((f"{extra} ({split} episodes)", episodes, dataset))
     t = resolved.training
     results: dict[str, dict] = {}
     traces = None
-    for label, episodes in sources:
+    for label, episodes, dataset in sources:
         one_step = one_step_errors(model, prep.projection, meta.normalization, episodes, prep.weights,
                                    t.loss, t.huber_delta, dt=resolved.sample_dt)  # fmt: skip
         rollouts, run_traces = evaluate_rollouts(
             resolved, model, prep.projection, meta.normalization, episodes
         )
         traces = traces if traces is not None else run_traces
+        # An ensemble: Spearman of the members' disagreement against the real one-step error.
+        rho = calibration(model, meta, dataset, episodes) if isinstance(model, Ensemble) else {}
         table = Table(title=f"evaluation of {path} on {label}")
         table.add_column("regime")
         table.add_column("episodes", justify="right")
@@ -154,6 +160,8 @@ def report(
         for horizon in resolved.selection.horizons_s:
             table.add_column(f"err/dist @ {horizon:g} s", justify="right")
             table.add_column(f"traj RMSE @ {horizon:g} s", justify="right")
+        if rho:
+            table.add_column("Spearman", justify="right")
         rows: dict[str, dict] = {}
         for regime in episodes:
             if regime not in rollouts.err_per_distance:
@@ -168,8 +176,11 @@ def report(
                     f"{100 * rollouts.err_per_distance[regime][horizon]:.2f} %",
                     f"{rollouts.traj_rmse[regime][horizon]:.2f} m",
                 ]
+            if rho:
+                row.append(f"{rho[regime]:.3f}" if regime in rho else "-")
             table.add_row(*row)
             rows[regime] = {
+                "spearman": rho.get(regime),
                 "episodes": len(episodes[regime].ids),
                 "one_step_loss": one_step.get(regime, {}).get("loss"),
                 "err_per_distance": {str(h): v for h, v in rollouts.err_per_distance[regime].items()},
