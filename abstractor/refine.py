@@ -434,7 +434,8 @@ TRANSFER_COLUMNS = ("median_xy_rmse", "completed", "completed_paper", "successes
 
 
 def round_rows(rounds: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
-    """One row per round: the first battery's transfer columns per group, the slice's err/dist at the
+    """One row per round: the first battery's transfer columns per group (and its median XY RMSE from
+    the same starts inside the policy's NRD, where it ran), the slice's err/dist at the
     longest horizon (by the NRD the policy was trained in on every slice episode; by it and by the round's
     NRD on the slice's validation episodes), the Spearman calibration, and the wall time."""
     rows: list[dict[str, Any]] = []
@@ -446,6 +447,10 @@ def round_rows(rounds: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], 
             for column in TRANSFER_COLUMNS:
                 if column in values:
                     row[f"{group} {column}"] = values[column]
+        in_nrd = next(iter((record.get("transfer_in_nrd") or {}).values()), {})
+        for group, values in in_nrd.items():  # the same starts inside the policy's NRD
+            if "median_xy_rmse" in values:
+                row[f"{group} median_xy_rmse in the NRD"] = values["median_xy_rmse"]
         for label, scores in _scored(record):
             for regime, by_horizon in (scores.get("err_per_distance") or {}).items():
                 if by_horizon:

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from abstractor.cli.main import app
 from abstractor.data.reader import CombinedDataset, open_dataset
 from abstractor.env.transfer import transfer_dir
-from abstractor.refine import refine_dir, spearman
+from abstractor.refine import refine_dir, round_rows, spearman
 from abstractor.spec import load_spec
 from tests.conftest import ROOT
 
@@ -94,6 +94,9 @@ def test_a_round_adds_the_policys_simulator_episodes_as_a_slice(refined: tuple[P
     assert set(record["transfer_in_nrd"]["references"]) == set(record["transfer"]["references"])
     in_nrd = json.loads((transfer_dir(spec, runs, Path(record["policy"])) / "transfer.json").read_text())
     assert in_nrd["nrd_battery"]["nrd"] == record["nrd"] != record["nrd_in"]
+    (row,), columns = round_rows([record])
+    in_nrd_flat = record["transfer_in_nrd"]["references"]["flat"]["median_xy_rmse"]
+    assert row["flat median_xy_rmse in the NRD"] == in_nrd_flat and "flat median_xy_rmse in the NRD" in columns
     summary = json.loads((out / "refine.json").read_text())
     assert [r["round"] for r in summary["rounds"]] == [0, 1]
     assert "round 1:" in output and "err/dist on the policy's own episodes" in output
