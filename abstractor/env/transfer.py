@@ -26,6 +26,7 @@ import json
 import os
 import shutil
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -151,9 +152,7 @@ def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out
     policy = load_policy(policy_dir)
     out: dict[str, Any] = {"batteries": {}}
     for k, battery in enumerate(batteries):
-        segments = [s for r in (battery.regimes or regimes) for s in starts[r]]
-        if battery.num_envs is not None:
-            segments = segments[: battery.num_envs]
+        segments = _battery_segments(battery, regimes, starts)
         provider = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), len(segments))
         task = build_task(spec, provider.layout, segments, len(segments), {**evaluation, **battery.overrides})
         shield = shields[k]
@@ -172,12 +171,18 @@ def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out
     checkpoint = policy_nrd(spec, runs_dir, policy_dir)
     if checkpoint is not None:
         battery = batteries[0]
-        segments = [s for r in (battery.regimes or regimes) for s in starts[r]]
-        if battery.num_envs is not None:
-            segments = segments[: battery.num_envs]
+        segments = _battery_segments(battery, regimes, starts)
         out["nrd_battery"] = nrd_battery(spec, checkpoint, policy, battery.name, segments,
                                          {**evaluation, **battery.overrides}, shields[0])  # fmt: skip
     (out_dir / "transfer.json").write_text(json.dumps(out, indent=2))
+
+
+def _battery_segments(
+    battery: Any, regimes: Sequence[str], starts: dict[str, list[Segment]]
+) -> list[Segment]:
+    """The starts a battery runs from: its regimes' (default: every transfer regime), at most its `num_envs`."""
+    segments = [s for r in (battery.regimes or regimes) for s in starts[r]]
+    return segments if battery.num_envs is None else segments[: battery.num_envs]
 
 
 def policy_nrd(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path) -> Path | None:
