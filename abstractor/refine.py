@@ -447,7 +447,7 @@ def round_rows(rounds: Sequence[dict[str, Any]]) -> tuple[list[dict[str, Any]], 
             for column in TRANSFER_COLUMNS:
                 if column in values:
                     row[f"{group} {column}"] = values[column]
-        in_nrd = next(iter((record.get("transfer_in_nrd") or {}).values()), {})
+        in_nrd: dict[str, Any] = next(iter((record.get("transfer_in_nrd") or {}).values()), {})
         for group, values in in_nrd.items():  # the same starts inside the policy's NRD
             if "median_xy_rmse" in values:
                 row[f"{group} median_xy_rmse in the NRD"] = values["median_xy_rmse"]

@@ -190,6 +190,7 @@ def report(
         results[label] = rows
         if label == sources[0][0]:
             console.print(f"balanced score S = {rollouts.score:.4f}")
+    assert traces is not None  # the spec's own evaluation episodes always come first
     figure = rollout_figure(traces, prep.projection.state_names, out / "rollout.png", ("vx", "wz", "Fz_fl"))
     console.print(f"wrote {figure}", highlight=False)
     if json_path is not None:

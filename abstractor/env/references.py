@@ -247,7 +247,11 @@ def record_references(
                 f"{history} + {length} samples"
             )
         cmds = maneuver[: history + length]
-        path = None if cache is None else cache / f"{recording_key(identity, scene, cmds)}.npz"
+        path = (
+            None
+            if cache is None or identity is None
+            else cache / f"{recording_key(identity, scene, cmds)}.npz"
+        )
         signals = _cached(path)
         if signals is None:
             signals = _simulate(backend, params, scene, spec.sample_dt, cmds)
