@@ -426,8 +426,21 @@ def _positions(z: np.ndarray, held: np.ndarray, track: Track | None,
 def _coverage(prep: Prepared) -> dict[str, np.ndarray]:
     """The recorded actions of the training episodes per action channel. Shape: (samples,) each."""
     rows = [prep.cache.get(i)[1] for ids in prep.train_ids.values() for i in ids]
-    a = np.concatenate(rows) if rows else np.zeros((0, prep.projection.n_action))
-    return {name: a[:, j] for j, name in enumerate(prep.projection.action_names)}
+    return action_coverage(rows, prep.projection.action_names)
+
+
+def action_coverage(rows: Sequence[np.ndarray], names: Sequence[str]) -> dict[str, np.ndarray]:
+    """Recorded actions per channel, the episodes one after another.
+
+    Args:
+        rows: Per episode, its actions. Shape: (T, len(names)) each.
+        names: The channel of each column.
+
+    Returns:
+        Channel name -> every recorded value. Shape: (samples,) each.
+    """
+    a = np.concatenate(rows) if rows else np.zeros((0, len(names)))
+    return {name: a[:, j] for j, name in enumerate(names)}
 
 
 def write_outputs(result: ProbeResult, out: Path, json_path: Path | None = None,

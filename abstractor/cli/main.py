@@ -12,8 +12,9 @@ if not os.environ.get("DISPLAY"):
 import typer
 
 from abstractor import __version__
-from abstractor.cli import bench, collect, plugins, policy, probe, refine, search, spec, train
+from abstractor.cli import bench, collect, plugins, policy, probe, refine, runs, search, spec, train
 from abstractor.cli.common import state
+from abstractor.cli.inspect import inspect_command
 from abstractor.cli.render import render
 
 app = typer.Typer(
@@ -35,6 +36,8 @@ app.command("bench")(bench.bench_command)
 app.command("search")(search.search_command)
 app.command("probe")(probe.probe_command)
 app.command("refine")(refine.refine_command)
+app.add_typer(runs.app, name="runs")
+app.command("inspect")(inspect_command)
 
 
 def _version(value: bool) -> None:

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -13,6 +14,8 @@ import matplotlib.pyplot as plt
 from matplotlib.colors import LogNorm
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from abstractor.probe import ProbeResult
 
 BARS = 60
@@ -62,19 +65,37 @@ def probe_figure(result: ProbeResult, path: Path) -> Path:
 
 def coverage_figure(result: ProbeResult, path: Path) -> Path:
     """2-D histograms of every pair of action channels over the training episodes, the probes marked."""
-    pairs = list(itertools.combinations(result.actions, 2))
+    title = (f"{result.spec}: recorded action pairs of the training episodes (log counts); "
+             "red x: the probes")  # fmt: skip
+    return action_pairs_figure(
+        result.coverage, result.actions, title, path, [o.command for o in result.outcomes]
+    )
+
+
+def action_pairs_figure(coverage: Mapping[str, np.ndarray], actions: Mapping[str, Mapping[str, Any]], title: str,
+                        path: Path, marked: Sequence[Mapping[str, float]] = ()) -> Path:  # fmt: skip
+    """2-D histograms (log counts) of every pair of action channels, with commands marked.
+
+    Args:
+        coverage: Channel name -> its recorded values (`abstractor.probe.action_coverage`).
+        actions: Channel name -> {"range": [low, high], "default": value}, in the order drawn.
+        title: The figure's title.
+        path: The PNG written.
+        marked: Commands drawn as red crosses; a channel a command does not name is at its default.
+    """
+    pairs = list(itertools.combinations(actions, 2))
     columns = min(3, max(1, len(pairs)))
     rows = -(-max(1, len(pairs)) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.8 * rows), squeeze=False)
     for ax in axes.flat[len(pairs) :]:
         ax.set_visible(False)
     for ax, (first, second) in zip(axes.flat, pairs, strict=False):
-        u, v = result.coverage[first], result.coverage[second]
-        span = [result.actions[first]["range"], result.actions[second]["range"]]
+        u, v = coverage[first], coverage[second]
+        span = [actions[first]["range"], actions[second]["range"]]
         if len(u):
             ax.hist2d(u, v, bins=30, range=span, norm=LogNorm(), cmap="viridis")
-        base = (result.actions[first]["default"], result.actions[second]["default"])
-        probed = {(o.command.get(first, base[0]), o.command.get(second, base[1])) for o in result.outcomes}
+        base = (actions[first]["default"], actions[second]["default"])
+        probed = {(c.get(first, base[0]), c.get(second, base[1])) for c in marked}
         probed.discard(base)
         if probed:
             pu, pv = zip(*sorted(probed), strict=True)
@@ -84,8 +105,7 @@ def coverage_figure(result: ProbeResult, path: Path) -> Path:
             set_limits(limits[0] - pad, limits[1] + pad)
         ax.set_xlabel(first)
         ax.set_ylabel(second)
-    fig.suptitle(f"{result.spec}: recorded action pairs of the training episodes (log counts); "
-                 "red x: the probes")  # fmt: skip
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100, format="png")
     plt.close(fig)
