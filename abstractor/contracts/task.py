@@ -71,6 +71,9 @@ class Task(abc.ABC):
         n_obs: Width of the observation.
         action_repeat: Model steps per policy step.
         max_steps: Policy steps before truncation.
+
+    A task that draws random numbers keeps them in ``self.generator`` (a `torch.Generator`):
+    `TaskVectorEnv.reset(seed=...)` reseeds it.
     """
 
     n_actions: int
@@ -79,6 +82,9 @@ class Task(abc.ABC):
     max_steps: int
     uses_shield: bool = False
     """True when the task applies the shield itself (`attach_shield`); else `TaskEnv` filters its actions."""
+    raw_squash: str = "none"
+    """"tanh" when `process_action` squashes the raw action with tanh (the gymnasium env then offers the
+    bounded box [-1, 1] and passes atanh of it); "none": raw actions are used as they are (unbounded box)."""
 
     def __init__(
         self,

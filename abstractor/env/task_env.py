@@ -90,6 +90,12 @@ class TaskEnv:
         self.obs.copy_(self.task.observe(self.provider))
         return self.obs
 
+    def reset_envs(self, ids: torch.Tensor) -> torch.Tensor:
+        """Restart the envs `ids` (finished or not; the others go on) and return every env's observation."""
+        self._reset(ids)
+        self.obs.copy_(self.task.observe(self.provider))
+        return self.obs
+
     def _reset(self, ids: torch.Tensor) -> None:
         warm = self.task.reset(ids, self.provider)
         self.provider.reset(ids, warm)

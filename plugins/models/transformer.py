@@ -364,6 +364,13 @@ class TransformerStreamer(Streamer):
     @torch.no_grad()
     def reset(self, ids: torch.Tensor, history: torch.Tensor) -> None:
         ids = ids.to(self.start.device)
+        if len(ids) == self.batch and bool(
+            (ids.sort().values == torch.arange(self.batch, device=ids.device)).all()
+        ):
+            # Every sequence restarts: the step counter restarts too, so a restart of all of them
+            # computes exactly what a fresh streamer would (rotary angles of the same positions).
+            self.pos.zero_()
+            self.t = 0
         keep = min(history.shape[1], self.receptive - 1)
         batch_dim = 2 if self.slot_major else 1
         self.keys.index_fill_(batch_dim, ids, 0.0)

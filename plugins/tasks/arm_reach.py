@@ -254,6 +254,7 @@ class ArmReach(Task):
     """
 
     params: ArmReachParams
+    raw_squash = "tanh"  # process_action squashes with tanh
     uses_shield = True
 
     def __init__(

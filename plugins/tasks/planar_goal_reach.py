@@ -218,6 +218,7 @@ class PlanarGoalReach(Task):
     """
 
     params: PlanarGoalReachParams
+    raw_squash = "tanh"  # process_action squashes with tanh
 
     def __init__(
         self,

@@ -276,6 +276,7 @@ class TrajectoryTracking(Task):
     """
 
     params: TrajectoryTrackingParams
+    raw_squash = "tanh"  # process_action squashes with tanh
 
     def __init__(
         self,
