@@ -115,7 +115,7 @@ def run(
 
     nrd = stage("train + select", lambda: train(spec, runs_dir, epoch_line))
     policy = stage("learn", lambda: learn(spec, runs_dir, say))
-    result = stage("transfer", lambda: transfer(spec, runs_dir))
+    result = stage("transfer", lambda: transfer(spec, runs_dir, say=say))
     report = stage("report", lambda: build_report(spec, runs_dir, nrd, policy, result, times))
     return report, times
 

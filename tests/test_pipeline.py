@@ -38,6 +38,10 @@ def test_run_writes_every_stage_and_the_report(smoke_run: tuple[Path, str]) -> N
     spec = load_spec(SPEC, "smoke")
     for stage in ("collect", "train + select", "learn", "transfer", "report", "total"):
         assert stage in output
+    # The transfer stage says what it does: the starts, each battery's steps and its end.
+    assert "transfer: 2 rest-start references per regime" in output
+    assert re.search(r"transfer: battery references: step \d+/31, \d+/6 episodes running, ETA", output)
+    assert "transfer: battery references: 6 episodes done in" in output
     policy = learn_dir(spec, runs)
     for name in ("policy.pt", "policy.onnx", "throughput.json"):
         assert (policy / name).is_file(), name

@@ -36,7 +36,8 @@ def transfer_command(
     """Run the policy, unchanged, in the simulator on fresh rest-start references of every regime."""
     from abstractor.env.transfer import transfer
 
-    out = transfer(load_spec(spec, profile, override or []), runs_dir, policy)
+    out = transfer(load_spec(spec, profile, override or []), runs_dir, policy,
+                   say=lambda m: console.print(m, highlight=False))  # fmt: skip
     print_transfer(out)
 
 

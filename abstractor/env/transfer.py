@@ -25,8 +25,9 @@ import hashlib
 import json
 import os
 import shutil
+import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +89,12 @@ def load_policy(policy_dir: Path) -> Any:
         return torch.jit.load(str(path))
 
 
-def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: Path | None = None) -> Path:
+def transfer(
+    spec: AbstractionSpec,
+    runs_dir: str | Path = "runs",
+    policy_dir: Path | None = None,
+    say: Callable[[str], None] | None = None,
+) -> Path:
     """Evaluate the spec's policy in the backend, or reuse the finished transfer of the same key.
 
     Each of the task's batteries (`Task.batteries`) runs one episode per env on fresh rest-start
@@ -96,6 +102,9 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
     table (`Task.summarize_episode`, `Task.summarize_battery`) and the shield it ran with (plugin
     and params, `Battery.shield_overrides` merged in; null without one); its top-level "references"
     and "summary" repeat the first battery.
+
+    Args:
+        say: Where progress lines go (recording the starts, each battery's steps with an ETA).
 
     Returns:
         The ``transfer.json`` in `transfer_dir`.
@@ -113,7 +122,7 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        _transfer(spec, runs_dir, policy_dir, tmp)
+        _transfer(spec, runs_dir, policy_dir, tmp, say or (lambda _: None))
         try:
             tmp.rename(out)
         except OSError:  # another process finished the same transfer first
@@ -124,7 +133,9 @@ def transfer(spec: AbstractionSpec, runs_dir: str | Path = "runs", policy_dir: P
     return out / "transfer.json"
 
 
-def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out_dir: Path) -> None:
+def _transfer(
+    spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out_dir: Path, say: Callable[[str], None]
+) -> None:
     """The transfer of `policy_dir`, written into `out_dir` (``transfer.json``, ``frames/``)."""
     nrd = train_dir(spec, runs_dir)
     meta = read_meta(selected_checkpoint(nrd))
@@ -135,6 +146,8 @@ def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out
     history = history_length(spec, int(meta.model_params.get("context", 16)))
     length = reference_length(spec)
     starts: dict[str, list[Segment]] = {}
+    say(f"  transfer: {spec.transfer.references_per_regime} rest-start references per regime "
+        f"({', '.join(regimes)}), recorded or read from {recordings_dir(spec, runs_dir)} ...")  # fmt: skip
     for regime in regimes:
         starts[regime] = record_references(spec, backend, projection, derived, regime,
                                            spec.transfer.references_per_regime, length, history, spec.transfer.seed,
@@ -157,7 +170,8 @@ def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out
         task = build_task(spec, provider.layout, segments, len(segments), {**evaluation, **battery.overrides})
         shield = shields[k]
         env = TaskEnv(task, provider, shield, auto_reset=False)
-        episodes = run_battery(env, policy, segments, out_dir / "frames" if k == 0 else None)
+        episodes = run_battery(env, policy, segments, out_dir / "frames" if k == 0 else None,
+                               progress=_progress(say, f"battery {battery.name}", len(segments)))  # fmt: skip
         provider.close()
         out["batteries"][battery.name] = {
             "episodes": episodes,
@@ -172,6 +186,7 @@ def _transfer(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out
     if checkpoint is not None:
         battery = batteries[0]
         segments = _battery_segments(battery, regimes, starts)
+        say(f"  transfer: battery {battery.name} again inside the NRD the policy was trained in ...")
         out["nrd_battery"] = nrd_battery(spec, checkpoint, policy, battery.name, segments,
                                          {**evaluation, **battery.overrides}, shields[0])  # fmt: skip
     (out_dir / "transfer.json").write_text(json.dumps(out, indent=2))
@@ -254,17 +269,38 @@ def battery_shield(spec: AbstractionSpec, battery: str, overrides: dict[str, Any
     return shield
 
 
+def _progress(say: Callable[[str], None], name: str, episodes: int) -> Callable[[int, int, int], None]:
+    """A `run_battery` progress callback that says, about every tenth of the episode length, the step,
+    the episodes still running and the ETA, and the battery's wall time at the end."""
+    started = time.perf_counter()
+    said = [-1]
+
+    def progress(step: int, total: int, running: int) -> None:
+        elapsed = time.perf_counter() - started
+        if running == 0 or step >= total:
+            say(f"  transfer: {name}: {episodes} episodes done in {elapsed:.0f} s")
+        elif step * 10 // total > said[0]:
+            said[0] = step * 10 // total
+            eta = elapsed / max(step, 1) * (total - step)
+            say(f"  transfer: {name}: step {step}/{total}, {running}/{episodes} episodes running, "
+                f"ETA {eta:.0f} s")  # fmt: skip
+
+    return progress
+
+
 @torch.no_grad()
 def run_battery(
     env: TaskEnv,
     policy: Any,
     segments: list[Segment],
     frames_dir: Path | None = None,
+    progress: Callable[[int, int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Drive every env through one episode; each env's summary from its trace (`Task.trace`).
 
     With `frames_dir`, the first env of each regime is rendered at a quarter and two thirds of the
-    episode when the backend can render (headless: MUJOCO_GL=egl).
+    episode when the backend can render (headless: MUJOCO_GL=egl). `progress` is called after every
+    step with (steps done, the most steps an episode can take, episodes still running).
     """
     frame_steps = (max(1, env.max_episode_length // 4), 2 * env.max_episode_length // 3)
     n = env.num_envs
@@ -301,6 +337,8 @@ def run_battery(
                 status[i] = "terminated"
             if bool(terminated[i]) or bool(truncated[i]):
                 active[i] = False
+        if progress is not None:
+            progress(step + 1, env.max_episode_length + 1, int(active.sum()))
     episodes = []
     for i, segment in enumerate(segments):
         trace = {k: np.array(v) for k, v in traces[i].items()}
