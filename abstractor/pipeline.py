@@ -20,6 +20,7 @@ from abstractor.env.transfer import transfer, transfer_dir, transfer_key
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
 from abstractor.report.html import learning_curve, table_html, write_report
+from abstractor.report.plots import training_curves
 from abstractor.runs import run_dir
 from abstractor.spec import AbstractionSpec
 
@@ -194,10 +195,13 @@ def build_report(spec: AbstractionSpec, runs_dir: str | Path, nrd: Path, policy:
     stage_rows = [{"stage": k, "wall time (s)": v} for k, v in times.items()]
     sections.append(("Stages", table_html(stage_rows, ["stage", "wall time (s)"]), []))
     selection = json.loads((nrd / "selection.json").read_text())
+    history = [json.loads(line) for line in (nrd / "metrics.jsonl").read_text().splitlines()]
+    curves = training_curves(history, selection["selected_epoch"], selection["best_one_step_epoch"],
+                             out / "training.png")  # fmt: skip
     sections.append((
         "NRD training and selection",
         f"<p>{selection_text(selection, selected_checkpoint(nrd).name)}</p>",
-        [p for p in (nrd / "training.png", nrd / "rollout.png") if p.is_file()],
+        [curves, *(p for p in (nrd / "rollout.png",) if p.is_file())],
     ))  # fmt: skip
     curve = learning_curve(policy / "learner", out)
     divergence = learn_divergence(policy)

@@ -67,6 +67,7 @@ def test_run_writes_every_stage_and_the_report(smoke_run: tuple[Path, str]) -> N
     assert "Closed-loop transfer" in page and "Throughput" in page and "transfer_bars.png" in page
     assert "Rendered frames of transfer rollouts" in page and list(report.parent.glob("frames/*.png"))
     assert "The same battery inside the NRD" in page
+    assert (report.parent / "training.png").is_file() and "training.png" in page  # the NRD's curves
 
 
 def test_run_again_reuses_every_stage_and_redo_reruns_from_the_stage(smoke_run: tuple[Path, str]) -> None:
