@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import logging
 import re
 import warnings
 from collections.abc import Iterator
@@ -234,15 +235,22 @@ def _resumable(path: Path, meta: dict[str, Any], device: str) -> dict[str, Any]:
 
 @contextlib.contextmanager
 def _quiet_torch_deprecations() -> Iterator[None]:
-    """Silence torch 2.13's deprecation notices of torch.jit and of torch.export internals.
+    """Silence torch 2.13's deprecation notices of torch.jit and of torch.export internals, and the ONNX
+    exporter's notices.
 
     TorchScript is deprecated upstream but is still the simplest self-contained policy file; ONNX is
     the export meant to outlive it.
     """
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r"`torch\.jit\.", category=DeprecationWarning)
-        warnings.filterwarnings("ignore", message=r".*LeafSpec", category=FutureWarning)
-        yield
+    exporter = logging.getLogger("torch.onnx")  # "torchvision is not installed" notices concern no user
+    level = exporter.level
+    exporter.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r"`torch\.jit\.", category=DeprecationWarning)
+            warnings.filterwarnings("ignore", message=r".*LeafSpec", category=FutureWarning)
+            yield
+    finally:
+        exporter.setLevel(level)
 
 
 def _missing_onnx_packages() -> list[str]:
@@ -389,6 +397,7 @@ class RslRlPPO(Learner):
                 dynamic_shapes=({0: torch.export.Dim("batch")},),
                 opset_version=ONNX_OPSET,
                 external_data=False,
+                verbose=False,  # no "[torch.onnx] ..." progress lines in the user's console
             )
         written.append(onnx_path)
         return written

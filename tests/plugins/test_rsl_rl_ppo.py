@@ -311,3 +311,13 @@ def test_observations_need_a_policy_group(tmp_path: Path) -> None:
 def test_load_policy_names_what_is_missing(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match=r"neither policy\.pt nor a checkpoint"):
         load_policy(tmp_path)
+
+
+def test_the_export_writes_nothing_to_the_console(
+    trained: dict[str, Any], tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    # No exporter progress lines, no "torchvision is not installed" notices: the user's log stays theirs.
+    capfd.readouterr()
+    learner().export(trained["checkpoint"], tmp_path)
+    out, err = capfd.readouterr()
+    assert out == "" and err == "", (out, err)
