@@ -170,19 +170,20 @@ def nrd_environment(
         raise UsageError(f"spec '{spec.name}' needs model, task and learner sections to bench its NRD env")
     nrd = train_dir(spec, runs_dir)
     trained = members is None and (nrd / "selection.json").is_file()
-    prep = prepare(spec, runs_dir, nrd if trained else None)
     if trained:
+        prep = prepare(spec, runs_dir, nrd)
         model, meta = load_model(selected_checkpoint(nrd), prep.meta)
-        normalization = meta.normalization
+        env, _ = nrd_env(spec, prep, model, meta.normalization, envs, mode=mode, device=device)  # type: ignore[arg-type]
     else:
         if members is None:
-            say("  (no trained NRD for this spec yet: fresh weights; the cost per step is the same)")
+            say("  (no trained NRD for this spec yet: fresh weights and synthetic warm starts, no dataset; "
+                "the cost per step is the same)")  # fmt: skip
         torch.manual_seed(spec.training.seed)
         count = members if members is not None else spec.model.ensemble
-        model = build_model(spec.model.plugin, dict(spec.model.params), prep.projection, count,
+        projection = synthetic_projection(spec)
+        model = build_model(spec.model.plugin, dict(spec.model.params), projection, count,
                             seed=spec.training.seed if count > 1 else None)  # fmt: skip
-        normalization = prep.normalization
-    env, _ = nrd_env(spec, prep, model, normalization, envs, mode=mode, device=device)  # type: ignore[arg-type]
+        env = synthetic_nrd_env(spec, projection, model, envs, device, mode)
     generator = torch.Generator(device="cpu").manual_seed(0)
     actions = torch.rand(16, envs, env.num_actions, generator=generator).mul_(2).sub_(1).to(device)
     calls = [0]
@@ -328,6 +329,52 @@ def bench(
         "backend": backend,
         "nrd_over_backend": ratios,
     }
+
+
+def synthetic_projection(spec: AbstractionSpec) -> Any:
+    """The spec's projection resolved against its backend's signal catalog (no dataset needed)."""
+    from types import SimpleNamespace
+
+    from abstractor.dynamics.projection import Projection
+    from abstractor.env.build import build_backend
+
+    catalog = build_backend(spec).catalog()
+    source: Any = SimpleNamespace(catalog=catalog, command_names=catalog.of_kind("command").names)
+    return Projection.from_spec(spec, source)  # it reads only these two of a dataset
+
+
+def synthetic_nrd_env(
+    spec: AbstractionSpec, projection: Any, model: Any, envs: int, device: torch.device, mode: str = "auto"
+) -> Any:
+    """The spec's task inside `envs` copies of `model`, warm-started from all-zero histories under a
+    unit normalization: the per-step cost of the real env, without a dataset or a trained model."""
+    from abstractor.dynamics.projection import Normalization
+    from abstractor.env.build import build_shield, build_task, derived_plugins
+    from abstractor.env.learn import history_length, reference_length
+    from abstractor.env.nrd_provider import NRDProvider
+    from abstractor.env.references import Segment
+    from abstractor.env.task_env import TaskEnv
+
+    assert spec.learner is not None
+    n, m = projection.n_state, projection.n_action
+    normalization = Normalization((0.0,) * n, (1.0,) * n, (0.0,) * m, (1.0,) * m, (0.0,) * n, (1.0,) * n,
+                                  {r: (1.0,) * n for r in spec.regimes})  # fmt: skip
+    derived = derived_plugins(spec, projection)
+    history = history_length(spec, model.context_length)
+    samples = history + reference_length(spec)
+    regimes = [r for r, regime in spec.regimes.items() if not regime.held_out]
+    segments = [
+        Segment(r, 0, history, torch.zeros(samples, n, dtype=torch.float64), torch.zeros(samples, m, dtype=torch.float64),
+                {name: torch.zeros(samples, len(plugin.outputs()), dtype=torch.float64) for name, (plugin, _) in derived.items()},
+                None, "synthetic zeros")
+        for r in regimes for _ in range(2)
+    ]  # fmt: skip
+    uncertainty = spec.learner.uncertainty
+    provider = NRDProvider(model, projection, normalization, derived, tuple(spec.regimes), envs, spec.sample_dt,
+                           context=spec.learner.nrd_context, device=device, mode=mode,  # type: ignore[arg-type]
+                           member=uncertainty.member if uncertainty else "mean", seed=spec.training.seed)  # fmt: skip
+    task = build_task(spec, provider.layout, segments, envs, device=provider.device)
+    return TaskEnv(task, provider, build_shield(spec), uncertainty=uncertainty)
 
 
 def _device_name(device: torch.device) -> str:

@@ -203,9 +203,8 @@ def test_rest_start_recordings_are_simulated_once_and_read_back_from_the_cache(
 def test_bench_measures_streaming_recompute_env_and_backend(
     smoke_run: tuple[Path, str], tmp_path: Path
 ) -> None:
-    runs, _ = smoke_run
-    out = tmp_path / "bench.json"
-    # The streaming variant of the smoke model: not trained in this run dir, so fresh weights.
+    out, runs = tmp_path / "bench.json", tmp_path / "empty-runs"
+    # The streaming variant of the smoke model in an empty runs dir: fresh weights, no dataset collected.
     args = ["bench", str(SPEC), "-p", "smoke", "-o", "model.params.window=4", "-o", "learner.nrd_context=null",
             "--runs-dir", str(runs), "--batch", "4,16", "--context", "4,8",
             "--envs", "8", "--seconds", "0", "--backend-seconds", "0.05", "--json", str(out)]  # fmt: skip
@@ -218,7 +217,7 @@ def test_bench_measures_streaming_recompute_env_and_backend(
     assert all(r["passes_per_s"] > 0 and r["flops_per_pass"] > 0 for r in bench["passes"])
     assert len(bench["streaming_speedup"]) == 4
     assert bench["env"]["streaming"] and not bench["env"]["trained_weights"]
-    assert "fresh weights" in result.output
+    assert "fresh weights" in result.output and not list(runs.rglob("dataset.zarr"))
     assert bench["env"]["dynamics_steps_per_s"] == pytest.approx(5 * bench["env"]["transitions_per_s"])
     assert set(bench["backend"]) == set(bench["nrd_over_backend"]) == {"flat", "soft", "bumpy"}
     assert "NRD / backend" in result.output and "speed-up" in result.output
