@@ -44,6 +44,7 @@ from abstractor.contracts.backend import Backend, Simulation, StepInfo
 from abstractor.contracts.learner import Learner
 from abstractor.data.dataset import DatasetWriter, EpisodeRecord
 from abstractor.data.episodes import EpisodeRunner, val_ranks
+from abstractor.data.executor import spawn_guard_problem
 from abstractor.data.reader import Dataset, open_dataset
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.ensemble import Ensemble, disagreement
@@ -200,6 +201,9 @@ def _fan_out(
     over up to `workers` spawned processes."""
     if workers < 2 or len(jobs) < 2:
         return [policy_episodes(*job) for job in jobs]
+    problem = spawn_guard_problem()
+    if problem is not None:
+        raise UsageError(problem)
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
         return list(pool.map(_policy_job, jobs))

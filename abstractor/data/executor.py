@@ -8,15 +8,18 @@ Dask) implements the same interface: ship the job once per worker, run `EpisodeR
 from __future__ import annotations
 
 import abc
+import ast
 import multiprocessing
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel
@@ -124,6 +127,9 @@ class ProcessExecutor(Executor):
         self.in_flight = in_flight
 
     def run(self, job: CollectionJob, tasks: Sequence[EpisodeTask]) -> Iterator[EpisodeResult]:
+        problem = spawn_guard_problem()
+        if problem is not None:
+            raise CollectionError(problem)
         context = multiprocessing.get_context(self.start_method)
         pending = list(reversed(tasks))
         running: set[Future[EpisodeResult]] = set()
@@ -141,11 +147,42 @@ class ProcessExecutor(Executor):
                         except BrokenProcessPool as exc:
                             raise CollectionError(
                                 f"a collector process died ({exc}); rerun to resume, or use --workers 1 "
-                                "to see the failure in this process"
+                                f"to see the failure in this process ({GUARD_HINT})"
                             ) from None
                         yield result
             finally:
                 pool.shutdown(wait=True, cancel_futures=True)
+
+
+GUARD_HINT = (
+    'a script that starts worker processes must run its pipeline calls under `if __name__ == "__main__":` '
+    "(each spawned worker imports the script again)"
+)
+"""What the error says when a spawned worker cannot start."""
+
+
+def spawn_guard_problem() -> str | None:
+    """A sentence when the running script (``__main__``, a ``.py`` file) has no top-level
+    ``if __name__ == "__main__":`` block, so that spawned workers would run it again; else None.
+
+    The CLI, ``python -m`` modules that have the block, notebooks and ``python -c`` pass.
+    """
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if not path or not str(path).endswith(".py") or not os.path.isfile(path):
+        return None
+    try:
+        tree = ast.parse(Path(path).read_text())
+    except (OSError, SyntaxError, UnicodeDecodeError):
+        return None
+    for node in tree.body:
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Compare) and len(node.test.ops) == 1:
+            sides = [node.test.left, *node.test.comparators]
+            names = {s.id for s in sides if isinstance(s, ast.Name)}
+            values = {s.value for s in sides if isinstance(s, ast.Constant)}
+            if isinstance(node.test.ops[0], ast.Eq) and names == {"__name__"} and values == {"__main__"}:
+                return None
+    return f'{path} has no `if __name__ == "__main__":` block: {GUARD_HINT}'
 
 
 def local_executor(workers: int) -> Executor:
