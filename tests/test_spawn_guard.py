@@ -31,6 +31,11 @@ def test_a_script_is_checked_for_its_main_guard(tmp_path: Path, monkeypatch: pyt
         sys.modules, "__main__", types.SimpleNamespace(__file__=str(ROOT / ".venv/bin/abstractor"))
     )
     assert spawn_guard_problem() is None  # the CLI's console script is no .py file
+    package_main = types.SimpleNamespace(
+        __file__=str(bare), __spec__=types.SimpleNamespace(name="abstractor.__main__")
+    )
+    monkeypatch.setitem(sys.modules, "__main__", package_main)
+    assert spawn_guard_problem() is None  # python -m abstractor: spawn never runs a package's __main__ again
 
 
 def test_collecting_with_workers_from_an_unguarded_script_fails_in_one_sentence(tmp_path: Path) -> None:

@@ -165,9 +165,13 @@ def spawn_guard_problem() -> str | None:
     """A sentence when the running script (``__main__``, a ``.py`` file) has no top-level
     ``if __name__ == "__main__":`` block, so that spawned workers would run it again; else None.
 
-    The CLI, ``python -m`` modules that have the block, notebooks and ``python -c`` pass.
+    The CLI (console script or ``python -m abstractor``: multiprocessing never re-runs a package's
+    ``__main__``), modules run with ``-m`` that have the block, notebooks and ``python -c`` pass.
     """
     main = sys.modules.get("__main__")
+    name = getattr(getattr(main, "__spec__", None), "name", None) or ""
+    if name.endswith("__main__"):  # `python -m package`: spawn does not run a package's __main__ again
+        return None
     path = getattr(main, "__file__", None)
     if not path or not str(path).endswith(".py") or not os.path.isfile(path):
         return None
