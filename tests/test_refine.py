@@ -96,7 +96,9 @@ def test_a_round_adds_the_policys_simulator_episodes_as_a_slice(refined: tuple[P
     assert in_nrd["nrd_battery"]["nrd"] == record["nrd"] != record["nrd_in"]
     (row,), columns = round_rows([record])
     in_nrd_flat = record["transfer_in_nrd"]["references"]["flat"]["median_xy_rmse"]
-    assert row["flat median_xy_rmse in the NRD"] == in_nrd_flat and "flat median_xy_rmse in the NRD" in columns
+    assert (
+        row["flat median_xy_rmse in the NRD"] == in_nrd_flat and "flat median_xy_rmse in the NRD" in columns
+    )
     summary = json.loads((out / "refine.json").read_text())
     assert [r["round"] for r in summary["rounds"]] == [0, 1]
     assert "round 1:" in output and "err/dist on the policy's own episodes" in output

@@ -74,7 +74,9 @@ def load_episodes(cache: EpisodeCache, ids: Sequence[int]) -> EvalEpisodes:
 
 
 @torch.no_grad()
-def dataset_episodes(dataset: Dataset, projection: Projection, split: str | None = None) -> dict[str, EvalEpisodes]:
+def dataset_episodes(
+    dataset: Dataset, projection: Projection, split: str | None = None
+) -> dict[str, EvalEpisodes]:
     """Per regime, every episode of `dataset` (of one split, or all) loaded through `projection`."""
     cache = EpisodeCache(dataset, projection)
     out = {}
