@@ -17,6 +17,7 @@ from abstractor.spec import load_spec
 from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
 from plugins.tracked.arm import LOWER, UPPER
 from tests.conftest import ROOT
+from tests.test_export import export_and_check
 
 
 def run_smoke(spec_name: str, runs: str) -> str:
@@ -54,6 +55,9 @@ def test_tracked_vehicle_smoke_run(tmp_path: Path) -> None:
     assert any(p["label"] == "throttle=1, braking=1" for p in probes)  # both pedals pressed together
     bad = CliRunner().invoke(app, [*probe, "--regime", "nowhere"])
     assert bad.exit_code == 2 and "unknown regime 'nowhere'" in bad.output
+    # The policy and the NRD as ONNX, checked in onnxruntime (abstractor export runs --check itself).
+    checked = export_and_check(ROOT / "specs" / "tracked_vehicle.yaml", tmp_path, tmp_path / "export")
+    assert "FAIL" not in checked and "all fields agree" in checked
 
 
 def test_arm_smoke_run(tmp_path: Path) -> None:
@@ -76,6 +80,12 @@ def test_arm_smoke_run(tmp_path: Path) -> None:
         assert battery["shield"]["params"]["fallback"] == fallback
     goals = [[e["goal"] for e in transfer["batteries"][name]["episodes"]] for name in ("goals", "goals_hold")]
     assert goals[0] == goals[1]
+    # The incremental setpoint processing in the manifest reproduces the task's (before the shield).
+    checked = export_and_check(ROOT / "specs" / "arm.yaml", tmp_path, tmp_path / "export")
+    assert "FAIL" not in checked and "all fields agree" in checked
+    manifest = json.loads((tmp_path / "export" / "manifest.json").read_text())
+    assert manifest["policy"]["action_processing"]["mode"] == "incremental"
+    assert manifest["policy"]["action_processing"]["shield"] == "fk_box_clearance"
 
 
 def test_a_batterys_shield_overrides_change_the_shield_it_runs_with() -> None:

@@ -14,6 +14,7 @@ import typer
 from abstractor import __version__
 from abstractor.cli import bench, collect, plugins, policy, probe, refine, runs, search, spec, train
 from abstractor.cli.common import state
+from abstractor.cli.export import export_command
 from abstractor.cli.inspect import inspect_command
 from abstractor.cli.render import render
 
@@ -38,6 +39,7 @@ app.command("probe")(probe.probe_command)
 app.command("refine")(refine.refine_command)
 app.add_typer(runs.app, name="runs")
 app.command("inspect")(inspect_command)
+app.command("export")(export_command)
 
 
 def _version(value: bool) -> None:

@@ -3,10 +3,35 @@
 from __future__ import annotations
 
 import abc
+import contextlib
+import logging
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel
+
+
+@contextlib.contextmanager
+def quiet_torch_export() -> Iterator[None]:
+    """Keep torch's TorchScript deprecation notices and the ONNX exporter's chatter out of the console.
+
+    torch 2.13 deprecates torch.jit (still the simplest self-contained policy file) and its dynamo ONNX
+    exporter logs notices ("torchvision is not installed") and warns about its own internals; none of
+    them concern a user.
+    """
+    exporter = logging.getLogger("torch.onnx")
+    level = exporter.level
+    exporter.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r"`torch\.jit\.", category=DeprecationWarning)
+            warnings.filterwarnings("ignore", message=r".*LeafSpec", category=FutureWarning)
+            warnings.filterwarnings("ignore", module=r"torch\.(onnx|export|_export|fx)")
+            yield
+    finally:
+        exporter.setLevel(level)
 
 
 class Learner(abc.ABC):

@@ -44,6 +44,41 @@ class Streamer(abc.ABC):
         """
 
 
+class StreamStep(torch.nn.Module, abc.ABC):
+    """One streaming step with its cache as explicit inputs and outputs (what `abstractor export` writes).
+
+    All sequences advance under one step counter `pos`. Sequence b attends to no position older than
+    `start[b]`: restarting it at step `pos` is setting `start[b] = pos` (its old cache entries are then
+    masked), and warming it up is streaming its history tokens through the step.
+    """
+
+    @abc.abstractmethod
+    def cache_shape(self, batch: int) -> tuple[int, ...]:
+        """The shape of each of the two caches (keys and values) for `batch` sequences; they start as zeros."""
+
+    @abc.abstractmethod
+    def forward(
+        self,
+        tokens: torch.Tensor,
+        keys: torch.Tensor,
+        values: torch.Tensor,
+        pos: torch.Tensor,
+        start: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Append one token to every sequence.
+
+        Args:
+            tokens: Normalized tokens. Shape: (batch, token_dim).
+            keys: The key cache. Shape: `cache_shape(batch)`.
+            values: The value cache, same shape.
+            pos: The step counter of this token, int64. Shape: (1,).
+            start: The first step each sequence may attend to, int64. Shape: (batch,).
+
+        Returns:
+            Normalized residuals (batch, n_state), and the updated key and value caches.
+        """
+
+
 class DynamicsModel(torch.nn.Module, abc.ABC):
     """A causal sequence model over tokens [z, a, c].
 
@@ -88,6 +123,13 @@ class DynamicsModel(torch.nn.Module, abc.ABC):
 
     def streamer(self, batch: int) -> Streamer | None:
         """An exact streaming state for `batch` sequences, or None when the model cannot stream."""
+        return None
+
+    def stream_step(self) -> StreamStep | None:
+        """The streaming step as a pure function of explicit cache tensors (for ONNX export), or None.
+
+        It computes what `streamer` computes, with no state of its own: see `StreamStep`.
+        """
         return None
 
     @abc.abstractmethod

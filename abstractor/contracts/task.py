@@ -11,6 +11,7 @@ seed) and `seed: <transfer.seed>`.
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +47,12 @@ class Battery:
     num_envs: int | None = None
     regimes: tuple[str, ...] | None = None
     shield_overrides: dict[str, Any] = field(default_factory=dict)
+
+
+def finite_or_none(values: torch.Tensor | Sequence[float]) -> list[float | None]:
+    """A row of numbers as a JSON list, None where a value is infinite (an absent bound)."""
+    row = values.detach().flatten().tolist() if isinstance(values, torch.Tensor) else list(values)
+    return [float(v) if math.isfinite(v) else None for v in row]
 
 
 class Task(abc.ABC):
@@ -127,6 +134,25 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def terminated(self, provider: Provider) -> torch.Tensor:
         """Bool flags of envs that failed. Shape: (num_envs,)."""
+
+    def observation_layout(self) -> list[tuple[str, int, str]]:
+        """The observation's parts in order: (name, width, what it holds and how it is scaled).
+
+        The widths sum to `n_obs`. `abstractor export` writes them into the policy's manifest.
+        """
+        return [("obs", self.n_obs, "the task's observation (this task does not describe its parts)")]
+
+    def action_processing(self) -> dict[str, Any] | None:
+        """How a raw policy output becomes the model's command, as numbers a deployment can apply.
+
+        `abstractor export` writes it into the manifest and checks it against `process_action`. Keys:
+        "squash" ("tanh"), "mode" ("absolute": a = clamp(mean + scale·tanh(raw), low, high), then within
+        previous ± rate_limit, then clamped again; "incremental": a = clamp(previous + scale·tanh(raw),
+        low, high)), "columns" (the command channel each raw output drives), "mean", "scale", "low",
+        "high", "rate_limit" (per raw output; None where a bound is absent). None: the task does not
+        describe it (the manifest then says so).
+        """
+        return None
 
     def after_step(self, provider: Provider) -> None:  # noqa: B027 - optional hook
         """Called once per policy step, after the model steps (advance references, counters)."""

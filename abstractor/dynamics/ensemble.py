@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from abstractor.contracts.model import DynamicsModel, Streamer
+from abstractor.contracts.model import DynamicsModel, Streamer, StreamStep
 
 
 def disagreement(outputs: torch.Tensor) -> torch.Tensor:
@@ -74,6 +74,41 @@ class Ensemble(DynamicsModel):
 
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         return self.member_outputs(tokens).mean(dim=0)
+
+    def stream_step(self) -> EnsembleStreamStep | None:
+        """Every member's `stream_step`, caches stacked along a leading member axis; None if one has none."""
+        steps = [self.member(i).stream_step() for i in range(self.n_members)]
+        if any(step is None for step in steps):
+            return None
+        return EnsembleStreamStep([step for step in steps if step is not None])
+
+
+class EnsembleStreamStep(StreamStep):
+    """The members' stream steps on caches stacked as (members, *member cache); returns the members' mean."""
+
+    def __init__(self, members: Sequence[StreamStep]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def cache_shape(self, batch: int) -> tuple[int, ...]:
+        first: StreamStep = self.members[0]  # type: ignore[assignment]
+        return (len(self.members), *first.cache_shape(batch))
+
+    def forward(
+        self,
+        tokens: torch.Tensor,
+        keys: torch.Tensor,
+        values: torch.Tensor,
+        pos: torch.Tensor,
+        start: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        outs, new_keys, new_values = [], [], []
+        for i, member in enumerate(self.members):
+            out, k, v = member(tokens, keys[i], values[i], pos, start)
+            outs.append(out)
+            new_keys.append(k)
+            new_values.append(v)
+        return torch.stack(outs).mean(dim=0), torch.stack(new_keys), torch.stack(new_values)
 
 
 class EnsembleStreamer(Streamer):

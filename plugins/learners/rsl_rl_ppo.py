@@ -16,12 +16,9 @@ Every checkpoint also carries this plugin's params and the observation layout un
 
 from __future__ import annotations
 
-import contextlib
 import importlib.util
-import logging
 import re
 import warnings
-from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -30,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from abstractor import registry as reg
-from abstractor.contracts.learner import Learner
+from abstractor.contracts.learner import Learner, quiet_torch_export
 from abstractor.errors import UsageError
 
 if TYPE_CHECKING:
@@ -233,26 +230,6 @@ def _resumable(path: Path, meta: dict[str, Any], device: str) -> dict[str, Any]:
     return loaded
 
 
-@contextlib.contextmanager
-def _quiet_torch_deprecations() -> Iterator[None]:
-    """Silence torch 2.13's deprecation notices of torch.jit and of torch.export internals, and the ONNX
-    exporter's notices.
-
-    TorchScript is deprecated upstream but is still the simplest self-contained policy file; ONNX is
-    the export meant to outlive it.
-    """
-    exporter = logging.getLogger("torch.onnx")  # "torchvision is not installed" notices concern no user
-    level = exporter.level
-    exporter.setLevel(logging.ERROR)
-    try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=r"`torch\.jit\.", category=DeprecationWarning)
-            warnings.filterwarnings("ignore", message=r".*LeafSpec", category=FutureWarning)
-            yield
-    finally:
-        exporter.setLevel(level)
-
-
 def _missing_onnx_packages() -> list[str]:
     """The packages that torch's ONNX exporter needs and that are not installed."""
     return [name for name in ("onnx", "onnxscript") if importlib.util.find_spec(name) is None]
@@ -372,7 +349,7 @@ class RslRlPPO(Learner):
         out_dir.mkdir(parents=True, exist_ok=True)
 
         script_path = out_dir / TORCHSCRIPT_NAME
-        with _quiet_torch_deprecations():
+        with quiet_torch_export():
             torch.jit.script(actor.as_jit().eval()).save(str(script_path))
         written = [script_path]
 
@@ -387,7 +364,7 @@ class RslRlPPO(Learner):
             return written
         onnx_path = out_dir / ONNX_NAME
         onnx_model = actor.as_onnx(verbose=False).eval()
-        with _quiet_torch_deprecations():
+        with quiet_torch_export():
             torch.onnx.export(
                 onnx_model,
                 (torch.zeros(2, _actor_input_dim(loaded)),),
@@ -431,7 +408,7 @@ def load_policy(path: Path, device: str | torch.device = "cpu") -> nn.Module:
         raise UsageError(f"no policy at {path}")
     if _CHECKPOINT.fullmatch(path.name) is None:
         try:
-            with _quiet_torch_deprecations():
+            with quiet_torch_export():
                 return torch.jit.load(str(path), map_location=device).eval()
         except RuntimeError:
             pass  # not TorchScript: try it as a checkpoint

@@ -24,7 +24,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from abstractor import registry as reg
-from abstractor.contracts.model import DynamicsModel, Streamer
+from abstractor.contracts.model import DynamicsModel, Streamer, StreamStep
 
 
 class CausalTransformerParams(BaseModel):
@@ -247,6 +247,13 @@ class CausalTransformer(DynamicsModel):
             return None
         return TransformerStreamer(self, batch)
 
+    def stream_step(self) -> TransformerStreamStep | None:
+        """The KV-cache step as a pure function (for ONNX export) when the model streams, else None."""
+        p = self.params
+        if p.position != "rope" or p.window is None:
+            return None
+        return TransformerStreamStep(self)
+
     def num_parameters(self) -> int:
         """The number of trainable scalars."""
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
@@ -455,6 +462,80 @@ class TransformerStreamer(Streamer):
         b = apply_rope(qkv.bias[: 2 * width].view(2, self.heads, self.head_dim), cos, sin)
         b = b * self.qk_scale[..., 0]
         return weight, torch.cat([b.reshape(-1), qkv.bias[2 * width :]])
+
+
+class TransformerStreamStep(StreamStep):
+    """`TransformerStreamer`'s step with the caches as inputs and outputs, in plain tensor operations.
+
+    Each layer's cache holds the rotated keys and the values of the last `window` steps, oldest first:
+    after the step at counter t, slot j holds position t − (window − 1) + j. A step shifts the cache by
+    one slot and appends the new key and value, so it exports to a fixed-shape graph (ONNX) without
+    ring indices. Rotary angles come from the counter in float64, as in `TransformerStreamer`.
+
+    Args:
+        model: A model with `position: rope` and a `window`.
+    """
+
+    inv_freq: torch.Tensor
+    lags: torch.Tensor
+
+    def __init__(self, model: CausalTransformer) -> None:
+        super().__init__()
+        p = model.params
+        assert p.position == "rope" and p.window is not None
+        self.model = model
+        self.layers, self.window, self.heads, self.head_dim = (
+            p.n_layer,
+            p.window,
+            p.n_head,
+            p.n_embd // p.n_head,
+        )
+        device = model.embed.weight.device
+        inv_freq = p.rope_base ** (-torch.arange(0, self.head_dim, 2, dtype=torch.float64) / self.head_dim)
+        self.register_buffer("inv_freq", inv_freq.to(device), persistent=False)
+        self.register_buffer("lags", torch.arange(p.window - 1, -1, -1, device=device), persistent=False)
+
+    def cache_shape(self, batch: int) -> tuple[int, ...]:
+        """(n_layer, batch, n_head, window, head_dim)."""
+        return (self.layers, batch, self.heads, self.window, self.head_dim)
+
+    def forward(
+        self,
+        tokens: torch.Tensor,
+        keys: torch.Tensor,
+        values: torch.Tensor,
+        pos: torch.Tensor,
+        start: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        m = self.model
+        batch, width = tokens.shape[0], m.params.n_embd
+        angles = pos.to(torch.float64)[:, None] * self.inv_freq  # (1, head_dim/2)
+        cos, sin = angles.cos().to(keys.dtype), angles.sin().to(keys.dtype)
+        held = pos - self.lags  # (window,): the position in each slot after this step's write
+        valid = held[None, :] >= start[:, None]  # (B, window)
+        zero = torch.zeros((), dtype=keys.dtype, device=keys.device)
+        bias = torch.where(valid, zero, torch.full_like(zero, float("-inf")))[
+            :, None, None, :
+        ]  # (B, 1, 1, W)
+        held_valid = valid[:, None, :, None]  # stale slots are zeroed, so a non-finite old entry cannot leak
+        x = m.embed(tokens.to(keys.dtype))  # (B, n_embd)
+        new_keys, new_values = [], []
+        blocks: list[Block] = list(m.blocks)  # type: ignore[arg-type]
+        for layer, block in enumerate(blocks):
+            q, k, v = block.attn.qkv(block.ln_attn(x)).split(width, dim=1)
+            q, k, v = (t.reshape(batch, self.heads, 1, self.head_dim) for t in (q, k, v))  # (B, H, 1, D)
+            q, k = apply_rope(q, cos, sin), apply_rope(k, cos, sin)
+            cached_k = torch.where(
+                held_valid, torch.cat([keys[layer][:, :, 1:], k], dim=2), zero
+            )  # (B, H, W, D)
+            cached_v = torch.where(held_valid, torch.cat([values[layer][:, :, 1:], v], dim=2), zero)
+            scores = torch.matmul(q, cached_k.transpose(-1, -2)) * self.head_dim**-0.5 + bias  # (B, H, 1, W)
+            y = torch.matmul(scores.softmax(dim=-1), cached_v).reshape(batch, width)
+            x = x + block.attn.proj(y)
+            x = x + block.mlp(block.ln_mlp(x))
+            new_keys.append(cached_k)
+            new_values.append(cached_v)
+        return m.head(m.ln_final(x)), torch.stack(new_keys), torch.stack(new_values)
 
 
 def _linear_residual(x: torch.Tensor, h: torch.Tensor, linear: nn.Linear) -> torch.Tensor:

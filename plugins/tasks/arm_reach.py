@@ -71,7 +71,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from abstractor import registry as reg
 from abstractor.contracts.shield import Shield
-from abstractor.contracts.task import Battery, Task
+from abstractor.contracts.task import Battery, Task, finite_or_none
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
@@ -440,6 +440,37 @@ class ArmReach(Task):
             seed=self.segment_seed[seg],
             commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
         )
+
+    def observation_layout(self) -> list[tuple[str, int, str]]:
+        """The eight parts of the observation (see the module docstring)."""
+        p, j = self.params, self.n_joints
+        return [
+            ("q", j, "joint angles, (q - mid) / half of the joint limits"),
+            ("qd", j, f"joint rates / {p.velocity_scale} rad/s"),
+            ("setpoint", j, "the joint setpoint, (q_cmd - mid) / half of the joint limits"),
+            ("goal", 3, f"goal position / {p.position_scale} m"),
+            ("tool", 3, f"end-effector position (forward kinematics) / {p.position_scale} m"),
+            ("goal_error", 3, f"goal minus end-effector position / {p.error_scale} m"),
+            (
+                "clearance",
+                1,
+                "the shield's clearance observation, clamped to [-1, 1] / 0.5 (0 without a shield)",
+            ),
+            ("action", j, "the last tanh(raw action)"),
+        ]
+
+    def action_processing(self) -> dict[str, Any]:
+        """Incremental setpoints, clipped to the joint limits less the margin; the shield filters after."""
+        return {
+            "squash": "tanh",
+            "mode": "incremental",
+            "columns": list(self.setpoint_columns),
+            "mean": [0.0] * self.n_joints,
+            "scale": finite_or_none(self.max_delta),
+            "low": finite_or_none(self.setpoint_low),
+            "high": finite_or_none(self.setpoint_high),
+            "rate_limit": [None] * self.n_joints,
+        }
 
     def process_action(self, raw: torch.Tensor) -> torch.Tensor:
         """Accumulate tanh(raw)·max_delta into the setpoint, clip it, filter it through the shield.

@@ -64,7 +64,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from abstractor import registry as reg
-from abstractor.contracts.task import Battery, Task
+from abstractor.contracts.task import Battery, Task, finite_or_none
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
@@ -365,6 +365,34 @@ class PlanarGoalReach(Task):
             ],
             dim=1,
         )
+
+    def observation_layout(self) -> list[tuple[str, int, str]]:
+        """The five parts of the observation (see the module docstring)."""
+        p, m = self.params, len(self.layout.action)
+        return [
+            ("velocity", 3, f"vx, vy / {p.velocity_scale} m/s and yaw rate / {p.yaw_rate_scale} rad/s"),
+            ("goal", 3, f"goal in the body frame (x, y) and its distance, / {p.distance_scale} m"),
+            ("bearing", 2, "sin and cos of the goal's bearing in the body frame"),
+            (
+                "action",
+                m,
+                f"the last command ({', '.join(self.layout.action)}) mapped to [-1, 1] over its range",
+            ),
+        ]
+
+    def action_processing(self) -> dict[str, Any]:
+        """Absolute commands spanning [low, high] (no rate limit)."""
+        m = len(self.layout.action)
+        return {
+            "squash": "tanh",
+            "mode": "absolute",
+            "columns": list(range(m)),
+            "mean": finite_or_none((self.action_low + self.action_high) / 2),
+            "scale": finite_or_none((self.action_high - self.action_low) / 2),
+            "low": finite_or_none(self.action_low),
+            "high": finite_or_none(self.action_high),
+            "rate_limit": [None] * m,
+        }
 
     def process_action(self, raw: torch.Tensor) -> torch.Tensor:
         """a = low + (high − low)·(tanh(raw) + 1)/2. Shapes: (num_envs, n_actions) → same."""

@@ -63,7 +63,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from abstractor import registry as reg
-from abstractor.contracts.task import Task
+from abstractor.contracts.task import Task, finite_or_none
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
@@ -425,6 +425,34 @@ class TrajectoryTracking(Task):
             seed=self.segment_seed[seg],
             commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
         )
+
+    def observation_layout(self) -> list[tuple[str, int, str]]:
+        """The six parts of the observation (see the module docstring)."""
+        p, n, m = self.params, len(self.layout.state), len(self.layout.action)
+        return [
+            ("state_history", p.history * n, f"the last {p.history} policy steps' states, oldest first, "
+             f"channels {', '.join(self.layout.state)}; (z - state mean) / state std"),
+            ("action_history", p.history * m, f"the last {p.history} applied commands, oldest first, channels "
+             f"{', '.join(self.layout.action)}; (a - action mean) / action scale"),
+            ("state_error", n, "reference state minus state, / state std"),
+            ("pose_error", 3, f"body-frame position error (x, y) / {p.pose_error_scale} m, yaw error / pi"),
+            ("preview", 3 * p.preview, f"the next {p.preview} reference poses (every {p.preview_stride} policy "
+             f"steps) in the body frame, (x, y) / {p.preview_scale} m, yaw / pi"),
+            ("action", m, "the last command, (a - action mean) / action scale"),
+        ]  # fmt: skip
+
+    def action_processing(self) -> dict[str, Any]:
+        """Absolute commands around the action mean, clamped to the range and rate-limited."""
+        return {
+            "squash": "tanh",
+            "mode": "absolute",
+            "columns": list(range(len(self.layout.action))),
+            "mean": finite_or_none(self.action_mean),
+            "scale": finite_or_none(self.action_scale),
+            "low": finite_or_none(self.action_low),
+            "high": finite_or_none(self.action_high),
+            "rate_limit": finite_or_none(self.rate_limit),
+        }
 
     def process_action(self, raw: torch.Tensor) -> torch.Tensor:
         """a = clamp(mean + scale·tanh(raw), range), rate-limited. Shapes: (num_envs, n_actions) → same."""

@@ -1,0 +1,775 @@
+"""`abstractor export`: the policy and the NRD as ONNX, with the contract they run under, and its check.
+
+`export` writes, into one folder:
+
+- ``policy.onnx`` (and TorchScript ``policy.pt``): the deterministic policy, observation → raw action.
+- ``nrd_step.onnx``: the NRD teacher-forced over a window, physical states, commands and context codes
+  of ``T`` samples → the next state after each of them (the residual de-normalized and added, the
+  integrated channels integrated, the state clamped to its bounds: what the NRD env steps to).
+- ``nrd_stream.onnx`` (a model that streams): one sample per step with the KV cache, the step counter
+  and each sequence's start as explicit inputs and outputs (`abstractor.contracts.model.StreamStep`).
+- ``manifest.json``: the spec (name, hash, file, profile, overrides); every input and output in order,
+  with channel names and units; the normalization; the action processing (squash, scale, clamp, rate
+  limit, repeat); dt; the context codes; versions and seeds; the stages it came from.
+- ``golden.npz``: inputs and the torch outputs for each graph, and raw actions with the commands the
+  task's `process_action` made of them.
+
+`check` runs the graphs in onnxruntime against the golden vectors and, while the stages it came from
+exist, against the torch models (a 200-step streamed rollout included), re-applies the manifest's action
+processing to the golden raw actions, and re-derives the manifest from its spec to name any field that
+differs.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import shlex
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from abstractor.contracts.model import DynamicsModel, StreamStep
+from abstractor.dynamics.projection import Normalization, Projection
+from abstractor.errors import UsageError
+from abstractor.spec import AbstractionSpec
+
+FORMAT = "abstractor-export/1"
+MANIFEST = "manifest.json"
+GOLDEN = "golden.npz"
+STEP_ONNX = "nrd_step.onnx"
+STREAM_ONNX = "nrd_stream.onnx"
+POLICY_ONNX = "policy.onnx"
+STEP_TOL = 1e-5
+"""Largest per-step difference allowed (actions; states in units of their std)."""
+STREAM_TOL = 1e-4
+"""Largest difference allowed over a streamed rollout (states in units of their std)."""
+STREAM_STEPS = 200
+GOLDEN_ENVS = 8
+GOLDEN_POLICY_STEPS = 6
+OPSET = 18
+
+
+class PhysicalNRD(nn.Module):
+    """Normalization in, residual out, next state: the arithmetic of `NRDProvider.step` around a model."""
+
+    state_mean: torch.Tensor
+    state_std: torch.Tensor
+    action_mean: torch.Tensor
+    action_std: torch.Tensor
+    delta_mean: torch.Tensor
+    delta_std: torch.Tensor
+    place: torch.Tensor
+    keep: torch.Tensor
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def __init__(self, normalization: Normalization, projection: Projection, dt: float) -> None:
+        super().__init__()
+        for key, value in normalization.arrays().items():
+            self.register_buffer(key, torch.from_numpy(value), persistent=False)
+        n = projection.n_state
+        channels = [pair[0] for pair in projection.integrals]
+        rates = [pair[1] for pair in projection.integrals]
+        place = torch.zeros(len(channels), n)
+        place[torch.arange(len(channels)), torch.tensor(channels, dtype=torch.long)] = 1.0
+        keep = torch.ones(n)
+        keep[channels] = 0.0
+        self.register_buffer("place", place, persistent=False)  # (k, n): integrated channel j -> column
+        self.register_buffer("keep", keep, persistent=False)
+        self.channels, self.rates, self.dt = channels, rates, dt
+        bounds = projection.state_bounds(torch.device("cpu"))
+        low, high = bounds if bounds is not None else (torch.full((n,), -np.inf), torch.full((n,), np.inf))
+        self.register_buffer("low", low.float(), persistent=False)
+        self.register_buffer("high", high.float(), persistent=False)
+
+    def tokens(self, z: torch.Tensor, a: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        zn = (z - self.state_mean) / self.state_std
+        an = (a - self.action_mean) / self.action_std
+        return torch.cat([zn, an, c], dim=-1)
+
+    def next_state(self, z: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+        z_next = z + delta * self.delta_std + self.delta_mean
+        if self.channels:  # x_{t+1} = x_t + dt·(ẋ_t + ẋ_{t+1})/2 for the integrated channels
+            integrated = z[..., self.channels] + 0.5 * self.dt * (
+                z[..., self.rates] + z_next[..., self.rates]
+            )
+            z_next = z_next * self.keep + integrated @ self.place
+        return torch.minimum(torch.maximum(z_next, self.low), self.high)
+
+
+class NRDStep(PhysicalNRD):
+    """(z, a, c) over a window → the next state after each sample. Shapes: (B, T, ·) → (B, T, n_state)."""
+
+    def __init__(self, model: DynamicsModel, normalization: Normalization, projection: Projection, dt: float):
+        super().__init__(normalization, projection, dt)
+        self.model = model
+
+    def forward(self, z: torch.Tensor, a: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        return self.next_state(z, self.model(self.tokens(z, a, c)))
+
+
+class NRDStream(PhysicalNRD):
+    """One sample per sequence → its next state, with the caches, the counter and the starts explicit."""
+
+    def __init__(self, step: StreamStep, normalization: Normalization, projection: Projection, dt: float):
+        super().__init__(normalization, projection, dt)
+        self.step = step
+
+    def forward(
+        self,
+        z: torch.Tensor,
+        a: torch.Tensor,
+        c: torch.Tensor,
+        keys: torch.Tensor,
+        values: torch.Tensor,
+        pos: torch.Tensor,
+        start: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        delta, keys, values = self.step(self.tokens(z, a, c), keys, values, pos, start)
+        return self.next_state(z, delta), keys, values, pos + 1
+
+
+@dataclass
+class Sources:
+    """What an export is made of: the spec and the stages of the run cache it reads."""
+
+    spec: AbstractionSpec
+    file: str | None
+    profile: str | None
+    overrides: list[str]
+    runs_dir: Path
+    nrd_checkpoint: Path
+    policy_dir: Path
+    policy_checkpoint: Path
+
+
+def sources(
+    spec: AbstractionSpec,
+    runs_dir: str | Path,
+    file: str | None,
+    profile: str | None,
+    overrides: Sequence[str],
+) -> Sources:
+    """The selected NRD and the learned policy of `spec` in the run cache.
+
+    Raises:
+        UsageError: no trained NRD or no learned policy is cached.
+    """
+    from abstractor.dynamics.train import selected_checkpoint, train_dir
+    from abstractor.env.learn import learn_dir
+
+    if spec.task is None or spec.learner is None or spec.model is None:
+        raise UsageError(
+            f"spec '{spec.name}' needs model, task and learner sections to export a policy and NRD"
+        )
+    command = "abstractor learn " + shlex.join(
+        [file or "<spec>", *(["-p", profile] if profile else []), *(x for o in overrides for x in ("-o", o))]
+    )
+    nrd = train_dir(spec, runs_dir)
+    if not (nrd / "selection.json").is_file():
+        raise UsageError(
+            f"no trained NRD of spec '{spec.name}' is cached in {runs_dir}; run `{command}` first"
+        )
+    policy = learn_dir(spec, runs_dir)
+    if not (policy / "done.json").is_file():
+        raise UsageError(
+            f"no learned policy of spec '{spec.name}' is cached in {runs_dir}; run `{command}` first"
+        )
+    done = json.loads((policy / "done.json").read_text())
+    return Sources(spec, file, profile, list(overrides), Path(runs_dir), selected_checkpoint(nrd), policy,
+                   Path(done["checkpoint"]))  # fmt: skip
+
+
+def _versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {}
+    for name in ("abstractor", "torch", "mujoco", "rsl-rl-lib", "onnx", "onnxruntime", "numpy"):
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _channels(names: Sequence[str], signals: Sequence[str], catalog: Any) -> list[dict[str, Any]]:
+    return [
+        {"name": n, "signal": s, "unit": catalog[s].unit if s in catalog else "?"}
+        for n, s in zip(names, signals, strict=True)
+    ]
+
+
+@dataclass
+class Built:
+    """The torch side of an export: the env, the modules and the manifest they imply."""
+
+    manifest: dict[str, Any]
+    env: Any
+    policy: nn.Module
+    step: NRDStep
+    stream: NRDStream | None
+    model: DynamicsModel
+    prep: Any
+
+
+def build(src: Sources) -> Built:
+    """Load the stages of `src` and describe them (the manifest without golden vectors or file names)."""
+    from abstractor.dynamics.checkpoint import load_model
+    from abstractor.dynamics.train import prepare, train_dir
+    from abstractor.env.learn import nrd_env
+    from abstractor.env.transfer import load_policy
+
+    spec = src.spec
+    assert spec.task is not None and spec.learner is not None and spec.model is not None
+    prep = prepare(spec, src.runs_dir, train_dir(spec, src.runs_dir))
+    model, meta = load_model(src.nrd_checkpoint, prep.meta)
+    model = model.eval()
+    env, _ = nrd_env(spec, prep, model, meta.normalization, GOLDEN_ENVS)
+    task = env.task
+    policy = load_policy(src.policy_dir)
+    projection, normalization = meta.projection, meta.normalization
+    step = NRDStep(model, normalization, projection, spec.sample_dt).eval()
+    stream_step = model.stream_step()
+    stream = NRDStream(stream_step, normalization, projection, spec.sample_dt).eval() if stream_step else None
+    catalog = prep.dataset.catalog
+    state = _channels(projection.state_names, projection.state_signals, catalog)
+    action = _channels(projection.action_names, projection.action_signals, catalog)
+    for row, low, high in zip(action, projection.action_low, projection.action_high, strict=True):
+        row.update(low=float(low), high=float(high))
+    n_s, n_a, n_c, window = (
+        projection.n_state,
+        projection.n_action,
+        projection.n_context,
+        model.context_length,
+    )
+    processing = task.action_processing()
+    parts = task.observation_layout()
+    layout = [{"name": n, "width": w, "description": d} for n, w, d in parts]
+    if sum(w for _, w, _ in parts) != task.n_obs:
+        raise UsageError(f"task '{spec.task.plugin}' describes {sum(w for _, w, _ in parts)} observation "
+                         f"values but observes {task.n_obs}")  # fmt: skip
+    manifest: dict[str, Any] = {
+        "format": FORMAT,
+        "spec": {
+            "name": spec.name,
+            "hash": _spec_hash(spec),
+            "file": src.file,
+            "profile": src.profile,
+            "overrides": src.overrides,
+        },
+        "dt": spec.sample_dt,
+        "policy_dt": spec.sample_dt * task.action_repeat,
+        "state": state,
+        "action": action,
+        "context": {"width": n_c, "codes": {r: list(code) for r, code in projection.context_codes.items()}},
+        "normalization": {k: v.tolist() for k, v in normalization.arrays().items()},
+        "integrals": [
+            {"channel": state[i]["name"], "rate": state[j]["name"]} for i, j in projection.integrals
+        ],
+        "state_bounds": {"low": _json_floats(step.low), "high": _json_floats(step.high)},
+        "policy": {
+            "file": POLICY_ONNX,
+            "learner": spec.learner.plugin,
+            "inputs": {"obs": {"shape": ["batch", task.n_obs], "dtype": "float32", "layout": layout}},
+            "outputs": {
+                "actions": {
+                    "shape": ["batch", task.n_actions],
+                    "dtype": "float32",
+                    "meaning": "raw actions: apply action_processing to get the commands",
+                }
+            },
+            "action_processing": (
+                None
+                if processing is None
+                else {
+                    **processing,
+                    "repeat": task.action_repeat,
+                    "shield": spec.shield.plugin if spec.shield else None,
+                }
+            ),
+        },
+        "nrd_step": {
+            "file": STEP_ONNX,
+            "model": spec.model.plugin,
+            "inputs": {
+                "z": {"shape": ["batch", window, n_s], "channels": "state"},
+                "a": {"shape": ["batch", window, n_a], "channels": "action"},
+                "c": {"shape": ["batch", window, n_c], "channels": "context code"},
+            },
+            "outputs": {
+                "z_next": {
+                    "shape": ["batch", window, n_s],
+                    "channels": "state",
+                    "meaning": "the next state after each sample, teacher-forced",
+                }
+            },
+        },
+        "nrd_stream": None,
+        "versions": _versions(),
+        "seeds": {
+            "collection": spec.collection.seed if spec.collection else None,
+            "training": spec.training.seed,
+            "learner": spec.learner.params.get("seed"),
+            "transfer": spec.transfer.seed,
+        },
+        "sources": {
+            "runs_dir": str(src.runs_dir),
+            "nrd_checkpoint": str(src.nrd_checkpoint),
+            "policy_dir": str(src.policy_dir),
+            "policy_checkpoint": str(src.policy_checkpoint),
+        },
+    }
+    if stream is not None:
+        shape: list[int | str] = list(stream.step.cache_shape(1))
+        shape[batch_axis(stream.step)] = "batch"
+        manifest["nrd_stream"] = {
+            "file": STREAM_ONNX,
+            "inputs": {"z": {"shape": ["batch", n_s]}, "a": {"shape": ["batch", n_a]}, "c": {"shape": ["batch", n_c]},
+                       "keys": {"shape": shape, "dtype": "float32"}, "values": {"shape": shape, "dtype": "float32"},
+                       "pos": {"shape": [1], "dtype": "int64"}, "start": {"shape": ["batch"], "dtype": "int64"}},
+            "outputs": {"z_next": {"shape": ["batch", n_s]}, "keys_out": {"shape": shape},
+                        "values_out": {"shape": shape}, "pos_out": {"shape": [1], "dtype": "int64"}},
+            "usage": "start with zero caches, pos = [0] and start = zeros; each step feed z_t, a_t, c and the "
+                     "last caches and pos; restart sequence b at the current pos by setting start[b] = pos; warm "
+                     "a sequence up by streaming its history samples (outputs ignored)",
+        }  # fmt: skip
+    return Built(manifest, env, policy, step, stream, model, prep)
+
+
+def batch_axis(step: StreamStep) -> int:
+    """The axis of a stream step's caches that runs over the sequences."""
+    (axis,) = (
+        i for i, (x, y) in enumerate(zip(step.cache_shape(2), step.cache_shape(3), strict=True)) if x != y
+    )
+    return axis
+
+
+def _spec_hash(spec: AbstractionSpec) -> str:
+    from abstractor.runs import spec_hash
+
+    return spec_hash(spec)
+
+
+def _json_floats(values: torch.Tensor) -> list[float | None]:
+    return [float(v) if np.isfinite(v) else None for v in values.tolist()]
+
+
+def record_golden(built: Built) -> dict[str, np.ndarray]:
+    """Golden inputs and torch outputs: the policy and the task's action processing on the NRD env's own
+    observations, teacher-forced NRD windows and a streamed run over held-out episodes."""
+    golden: dict[str, np.ndarray] = {}
+    env, task = built.env, built.env.task
+    captured: list[torch.Tensor] = []
+    process = task.process_action
+
+    def capture(raw: torch.Tensor) -> torch.Tensor:
+        command = process(raw)
+        captured.append(command.detach().clone())
+        return command
+
+    shield = task.shield
+    if task.uses_shield:
+        task.shield = None  # the manifest's processing is what comes before the shield
+    task.process_action = capture
+    obs_rows, act_rows, raw_rows, previous_rows, command_rows = [], [], [], [], []
+    try:
+        torch.manual_seed(0)
+        with torch.inference_mode():
+            obs = env.reset_all().clone()
+            previous: torch.Tensor | None = None
+            restarted = torch.zeros(env.num_envs, dtype=torch.bool)
+            for _ in range(GOLDEN_POLICY_STEPS):
+                raw = built.policy(obs).clone()
+                obs_rows.append(obs)
+                act_rows.append(raw)
+                next_obs, _, terminated, truncated, _ = env.step(raw)
+                command = captured[-1]
+                if previous is not None:
+                    keep = ~restarted
+                    raw_rows.append(raw[keep])
+                    previous_rows.append(previous[keep])
+                    command_rows.append(command[keep])
+                previous, restarted = command, (terminated | truncated).cpu()
+                obs = next_obs.clone()
+    finally:
+        del task.process_action  # the class's method again
+        task.shield = shield
+    golden["policy.obs"] = torch.cat(obs_rows).numpy()
+    golden["policy.actions"] = torch.cat(act_rows).numpy()
+    golden["processing.raw"] = torch.cat(raw_rows).numpy()
+    golden["processing.previous"] = torch.cat(previous_rows).numpy()
+    golden["processing.command"] = torch.cat(command_rows).numpy()
+    z, a, c = _windows(built)
+    with torch.no_grad():
+        golden["step.z"], golden["step.a"], golden["step.c"] = z.numpy(), a.numpy(), c.numpy()
+        golden["step.z_next"] = built.step(z, a, c).numpy()
+    if built.stream is not None:
+        z, a, c = _stream_inputs(built)
+        golden["stream.z"], golden["stream.a"], golden["stream.c"] = z.numpy(), a.numpy(), c.numpy()
+        golden["stream.z_next"] = streamed_reference(built.model, built.step, z, a, c).numpy()
+    return golden
+
+
+def _episodes(built: Built) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """One held-out episode of each evaluation regime: (z, a, c) over its valid samples."""
+    prep, out = built.prep, []
+    codes = prep.meta.projection.context_codes
+    for regime, episodes in prep.eval_episodes.items():
+        length = int(episodes.length[0])
+        code = torch.tensor(codes[regime], dtype=torch.float32).reshape(-1)
+        out.append((episodes.z[0, :length].float(), episodes.a[0, :length].float(), code))
+    if not out:
+        raise UsageError("the dataset has no held-out episode to record golden vectors from")
+    return out
+
+
+def _windows(built: Built) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Teacher-forced windows of the model's context length: the start and the end of each episode."""
+    window, rows = built.model.context_length, []
+    for z, a, code in _episodes(built):
+        if len(z) < window:
+            continue
+        for start in sorted({0, len(z) - window}):
+            rows.append((z[start : start + window], a[start : start + window], code.expand(window, -1)))
+    if not rows:
+        raise UsageError(f"no held-out episode is as long as the model's context ({window} samples)")
+    return tuple(torch.stack([row[k] for row in rows]) for k in range(3))  # type: ignore[return-value]
+
+
+def _stream_inputs(built: Built) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(B, S, ·) samples of one episode per regime, S = min(STREAM_STEPS, the shortest episode)."""
+    episodes = _episodes(built)
+    steps = min(STREAM_STEPS, *(len(z) for z, _, _ in episodes))
+    z = torch.stack([e[0][:steps] for e in episodes])
+    a = torch.stack([e[1][:steps] for e in episodes])
+    c = torch.stack([e[2] for e in episodes])
+    return z, a, c
+
+
+def streamed_reference(
+    model: DynamicsModel, step: NRDStep, z: torch.Tensor, a: torch.Tensor, c: torch.Tensor
+) -> torch.Tensor:
+    """The next states the NRD env's own streamer gives for samples (B, S, ·) fed one per step."""
+    from abstractor.dynamics.streaming import make_streamer
+
+    batch, steps = z.shape[:2]
+    streamer = make_streamer(model, batch)
+    streamer.reset(torch.arange(batch), torch.zeros(batch, 0, model.token_dim))
+    out = []
+    with torch.no_grad():
+        for t in range(steps):
+            tokens = step.tokens(z[:, t], a[:, t], c)
+            out.append(step.next_state(z[:, t], streamer.step(tokens).float()))
+    return torch.stack(out, dim=1)
+
+
+def _onnx_export(module: nn.Module, args: tuple[Any, ...], path: Path, inputs: list[str], outputs: list[str],
+                 dynamic: tuple[Any, ...]) -> None:  # fmt: skip
+    from abstractor.contracts.learner import quiet_torch_export
+
+    with quiet_torch_export():
+        torch.onnx.export(module, args, str(path), input_names=inputs, output_names=outputs, dynamic_shapes=dynamic,
+                          opset_version=OPSET, external_data=False, verbose=False)  # fmt: skip
+
+
+def export(src: Sources, out: Path | None = None, say: Callable[[str], None] = print) -> Path:
+    """Write the export of `src` into `out` (default ``<policy dir>/export``), replacing it only when complete.
+
+    Returns:
+        The export folder.
+    """
+    from abstractor import registry as reg
+    from abstractor.registry import validate_params
+
+    spec = src.spec
+    assert spec.learner is not None
+    out = Path(out) if out is not None else src.policy_dir / "export"
+    partial = out.with_name(out.name + ".partial")
+    if partial.exists():
+        _remove(partial)
+    partial.mkdir(parents=True)
+    say(f"export: loading the NRD ({src.nrd_checkpoint.name}) and the policy of '{spec.name}' ...")
+    built = build(src)
+    info = reg.learners.get(spec.learner.plugin)
+    learner = info.obj(validate_params(info.params, spec.learner.params))
+    written = learner.export(src.policy_checkpoint, partial)
+    if not (partial / POLICY_ONNX).is_file():
+        raise UsageError(f"learner '{spec.learner.plugin}' wrote no {POLICY_ONNX} (it wrote "
+                         f"{', '.join(p.name for p in written) or 'nothing'})")  # fmt: skip
+    say("export: the policy written; recording golden vectors ...")
+    golden = record_golden(built)
+    batch = torch.export.Dim("batch")
+    z, a, c = (torch.from_numpy(golden[f"step.{k}"][:2]) for k in "zac")
+    if len(z) < 2:  # the exporter needs a batch of at least 2 to keep it dynamic
+        z, a, c = (torch.cat([t, t]) for t in (z, a, c))
+    _onnx_export(built.step, (z, a, c), partial / STEP_ONNX, ["z", "a", "c"], ["z_next"],
+                 ({0: batch}, {0: batch}, {0: batch}))  # fmt: skip
+    if built.stream is not None:
+        shape = built.stream.step.cache_shape(2)
+        axis = batch_axis(built.stream.step)
+        zeros = torch.zeros(shape)
+        args = (z[:, 0], a[:, 0], c[:, 0], zeros, zeros.clone(), torch.zeros(1, dtype=torch.long),
+                torch.zeros(2, dtype=torch.long))  # fmt: skip
+        _onnx_export(built.stream, args, partial / STREAM_ONNX, ["z", "a", "c", "keys", "values", "pos", "start"],
+                     ["z_next", "keys_out", "values_out", "pos_out"],
+                     ({0: batch}, {0: batch}, {0: batch}, {axis: batch}, {axis: batch}, None, {0: batch}))  # fmt: skip
+    np.savez(partial / GOLDEN, **golden)  # type: ignore[arg-type]
+    manifest = built.manifest
+    manifest["golden"] = {"file": GOLDEN, "arrays": {k: list(v.shape) for k, v in golden.items()}}
+    (partial / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    if out.exists():
+        _remove(out)
+    partial.rename(out)
+    say(f"export: written to {out}")
+    return out
+
+
+def _remove(path: Path) -> None:
+    import shutil
+
+    shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+
+def apply_processing(processing: dict[str, Any], raw: np.ndarray, previous: np.ndarray) -> np.ndarray:
+    """The commands a manifest's `action_processing` makes of raw actions, given the previous commands.
+
+    Args:
+        raw: Policy outputs. Shape: (n, n_actions).
+        previous: The commands of the step before. Shape: (n, n_action).
+    """
+
+    def row(key: str, default: float) -> np.ndarray:
+        return np.array([default if v is None else v for v in processing[key]], dtype=np.float64)
+
+    if processing.get("squash") != "tanh":
+        raise UsageError(f"action_processing.squash '{processing.get('squash')}' is not one this check knows")
+    columns = list(processing["columns"])
+    low, high = row("low", -np.inf), row("high", np.inf)
+    squashed = np.tanh(raw.astype(np.float64))
+    before = previous[:, columns].astype(np.float64)
+    if processing["mode"] == "absolute":
+        a = np.clip(row("mean", 0.0) + row("scale", 1.0) * squashed, low, high)
+        rate = row("rate_limit", np.inf)
+        a = np.clip(np.clip(a, before - rate, before + rate), low, high)
+    elif processing["mode"] == "incremental":
+        a = np.clip(before + row("scale", 1.0) * squashed, low, high)
+    else:
+        raise UsageError(f"action_processing.mode '{processing['mode']}' is not one this check knows")
+    command = previous.astype(np.float64).copy()
+    command[:, columns] = a
+    return command
+
+
+@dataclass
+class Row:
+    """One comparison of `check`."""
+
+    name: str
+    error: float | None
+    tolerance: float | None
+    passed: bool
+    note: str = ""
+
+
+def _worst(a: np.ndarray, b: np.ndarray, scale: np.ndarray | None = None) -> float:
+    diff = np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))
+    if scale is not None:
+        diff = diff / scale
+    return float(diff.max()) if diff.size else 0.0
+
+
+def check(folder: Path, runs_dir: str | Path | None = None, say: Callable[[str], None] = print) -> list[Row]:
+    """Check an export; the comparisons made, failed ones included.
+
+    Raises:
+        UsageError: the folder is no export (no readable manifest, a file missing).
+    """
+    import onnxruntime as ort
+
+    folder = Path(folder)
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise UsageError(f"{folder} holds no readable {MANIFEST} ({exc})") from None
+    if manifest.get("format") != FORMAT:
+        raise UsageError(
+            f"{folder / MANIFEST} is not an {FORMAT} manifest (format {manifest.get('format')!r})"
+        )
+    try:
+        golden = dict(np.load(folder / manifest["golden"]["file"]))
+    except (OSError, KeyError, ValueError) as exc:
+        raise UsageError(f"{folder} holds no readable golden vectors ({exc})") from None
+    rows: list[Row] = []
+    std = np.asarray(manifest["normalization"]["state_std"], np.float64)
+    options = ort.SessionOptions()
+    options.log_severity_level = 3
+
+    def session(name: str) -> Any:
+        path = folder / manifest[name]["file"]
+        if not path.is_file():
+            raise UsageError(f"{path} is missing: the export is incomplete")
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+    policy = session("policy")
+    (obs_name,) = (i.name for i in policy.get_inputs())
+    actions = policy.run(None, {obs_name: golden["policy.obs"]})[0]
+    rows.append(Row("policy (onnxruntime) vs golden actions", _worst(actions, golden["policy.actions"]), STEP_TOL,
+                    True))  # fmt: skip
+    processing = manifest["policy"]["action_processing"]
+    if processing is None:
+        rows.append(
+            Row("action_processing vs the task's commands", None, None, True, "the task does not describe it")
+        )
+    else:
+        try:
+            made = apply_processing(processing, golden["processing.raw"], golden["processing.previous"])
+            worst = _worst(made, golden["processing.command"])
+            bad = np.abs(made - golden["processing.command"]).max(axis=0) > STEP_TOL
+            names = [manifest["action"][j]["name"] for j in np.flatnonzero(bad)]
+            note = (
+                f"differs on {', '.join(names)}: check action_processing.mean/scale/low/high/rate_limit"
+                if names
+                else ""
+            )
+            rows.append(Row("action_processing vs the task's commands", worst, STEP_TOL, True, note))
+        except (KeyError, TypeError, ValueError, UsageError) as exc:
+            rows.append(
+                Row("action_processing vs the task's commands", None, None, False, f"unreadable: {exc}")
+            )
+    step = session("nrd_step")
+    feeds = {k: golden[f"step.{k}"] for k in "zac"}
+    z_next = step.run(None, feeds)[0]
+    rows.append(Row("nrd_step (onnxruntime) vs golden, in state stds", _worst(z_next, golden["step.z_next"], std),
+                    STEP_TOL, True))  # fmt: skip
+    stream_out = None
+    if manifest.get("nrd_stream") is not None:
+        stream = session("nrd_stream")
+        stream_out = run_stream(stream, manifest, golden["stream.z"], golden["stream.a"], golden["stream.c"])
+        rows.append(Row(f"nrd_stream (onnxruntime) vs golden over {golden['stream.z'].shape[1]} steps, in state stds",
+                        _worst(stream_out, golden["stream.z_next"], std), STREAM_TOL, True))  # fmt: skip
+    rows += _against_torch(manifest, golden, actions, z_next, stream_out, std)
+    rows += _against_spec(manifest, folder, runs_dir)
+    for row in rows:
+        if row.error is not None and row.tolerance is not None:
+            row.passed = row.passed and bool(row.error <= row.tolerance)
+        if row.note.startswith("differs"):
+            row.passed = False
+    return rows
+
+
+def run_stream(
+    session: Any, manifest: dict[str, Any], z: np.ndarray, a: np.ndarray, c: np.ndarray
+) -> np.ndarray:
+    """Stream samples (B, S, ·) through an `nrd_stream` session from empty caches: the next states (B, S, n)."""
+    batch, steps = z.shape[:2]
+    shape = [batch if d == "batch" else d for d in manifest["nrd_stream"]["inputs"]["keys"]["shape"]]
+    keys = np.zeros(shape, np.float32)
+    values = np.zeros(shape, np.float32)
+    pos = np.zeros(1, np.int64)
+    start = np.zeros(batch, np.int64)
+    out = []
+    for t in range(steps):
+        z_next, keys, values, pos = session.run(None, {"z": z[:, t], "a": a[:, t], "c": c, "keys": keys,
+                                                       "values": values, "pos": pos, "start": start})  # fmt: skip
+        out.append(z_next)
+    return np.stack(out, axis=1)
+
+
+def _against_torch(manifest: dict[str, Any], golden: dict[str, np.ndarray], actions: np.ndarray, z_next: np.ndarray,
+                   stream_out: np.ndarray | None, std: np.ndarray) -> list[Row]:  # fmt: skip
+    """onnxruntime against the torch policy and NRD of the stages the export came from, while they exist."""
+    from abstractor.dynamics.checkpoint import load_model
+    from abstractor.env.transfer import load_policy
+
+    sources = manifest.get("sources", {})
+    checkpoint, policy_dir = Path(sources.get("nrd_checkpoint", "")), Path(sources.get("policy_dir", ""))
+    if not checkpoint.is_file() or not (policy_dir / "policy.pt").is_file():
+        return [
+            Row(
+                "against the torch models", None, None, True, f"skipped: {checkpoint} or {policy_dir} is gone"
+            )
+        ]
+    rows = []
+    policy = load_policy(policy_dir)
+    with torch.inference_mode():
+        torch_actions = policy(torch.from_numpy(golden["policy.obs"])).numpy()
+    rows.append(Row("policy: onnxruntime vs torch", _worst(actions, torch_actions), STEP_TOL, True))
+    model, meta = load_model(checkpoint)
+    model = model.eval()
+    step = NRDStep(model, meta.normalization, meta.projection, float(manifest["dt"])).eval()
+    with torch.no_grad():
+        torch_next = step(*(torch.from_numpy(golden[f"step.{k}"]) for k in "zac")).numpy()
+    rows.append(
+        Row("nrd_step: onnxruntime vs torch, in state stds", _worst(z_next, torch_next, std), STEP_TOL, True)
+    )
+    if stream_out is not None:
+        z, a, c = (torch.from_numpy(golden[f"stream.{k}"]) for k in "zac")
+        reference = streamed_reference(model, step, z, a, c).numpy()
+        rows.append(Row(f"nrd_stream: onnxruntime vs the env's torch streamer over {z.shape[1]} steps, in state stds",
+                        _worst(stream_out, reference, std), STREAM_TOL, True))  # fmt: skip
+    return rows
+
+
+IGNORED = ("versions", "sources", "golden")
+"""Manifest keys that may differ from a re-derivation: where and with what it ran, not what it is."""
+
+
+def _against_spec(manifest: dict[str, Any], folder: Path, runs_dir: str | Path | None) -> list[Row]:
+    """Every manifest field against the manifest its spec and stages give now."""
+    from abstractor.spec import load_spec
+
+    info = manifest.get("spec", {})
+    file = info.get("file")
+    if not file or not Path(file).is_file():
+        return [
+            Row("manifest fields vs the spec", None, None, True, f"skipped: the spec file {file} is not here")
+        ]
+    spec = load_spec(Path(file), info.get("profile"), list(info.get("overrides") or []))
+    if _spec_hash(spec) != info.get("hash"):
+        return [
+            Row("manifest fields vs the spec", None, None, True, f"skipped: {file} changed since the export")
+        ]
+    root = (
+        Path(runs_dir) if runs_dir is not None else Path(manifest.get("sources", {}).get("runs_dir", "runs"))
+    )
+    try:
+        src = sources(spec, root, file, info.get("profile"), list(info.get("overrides") or []))
+        fresh = build(src).manifest
+    except UsageError as exc:
+        return [Row("manifest fields vs the spec", None, None, True, f"skipped: {exc}")]
+    stored = {k: v for k, v in manifest.items() if k not in IGNORED}
+    fresh = {k: v for k, v in fresh.items() if k not in IGNORED}
+    differences = list(_differences(stored, fresh, ""))
+    if not differences:
+        return [Row("manifest fields vs the spec", 0.0, None, True, "all fields agree")]
+    return [Row(f"manifest field {path}", None, None, False, f"differs: {a!r} in the export, {b!r} from the spec")
+            for path, a, b in differences]  # fmt: skip
+
+
+def _differences(a: Any, b: Any, path: str) -> Any:
+    """(dotted path, a's value, b's value) of every leaf where two JSON trees differ; floats to 1e-6 relative."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in dict.fromkeys([*a, *b]):
+            yield from _differences(a.get(key), b.get(key), f"{path}.{key}" if path else key)
+    elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        if all(isinstance(x, (int, float)) or x is None for x in [*a, *b]):
+            if any(_number_differs(x, y) for x, y in zip(a, b, strict=True)):
+                yield path, a, b
+        else:
+            for i, (x, y) in enumerate(zip(a, b, strict=True)):
+                yield from _differences(x, y, f"{path}[{i}]")
+    elif isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        if _number_differs(a, b):
+            yield path, a, b
+    elif a != b:
+        yield path, a, b
+
+
+def _number_differs(x: float | None, y: float | None) -> bool:
+    if x is None or y is None:
+        return x is not y
+    return abs(x - y) > 1e-6 * max(1.0, abs(x), abs(y))
