@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -67,3 +69,17 @@ def test_schema_rejects_unknown_keys(schema: dict[str, Any]) -> None:
     data["modle"] = {}
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(data, schema)
+
+
+def test_spec_and_its_schema_need_no_torch() -> None:
+    """Editors and pre-commit hooks read the schema where torch cannot be imported."""
+    code = (
+        "import sys; sys.modules['torch'] = None\n"
+        "import abstractor.spec\n"
+        "from abstractor.cli.main import main\n"
+        "sys.argv = ['abstractor', 'spec', 'schema']\n"
+        "main()\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["title"] == "AbstractionSpec"

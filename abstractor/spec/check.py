@@ -7,16 +7,18 @@ import math
 import types
 import typing
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ValidationError
 
 from abstractor import registry as reg
 from abstractor.contracts.backend import Backend, SignalCatalog
-from abstractor.contracts.derived import Derived
 from abstractor.errors import UsageError, did_you_mean
 from abstractor.spec.models import AbstractionSpec, PluginSection, SignalChannel
 from abstractor.spec.source import FieldPath, SourceTree, SpecError, SpecIssue
+
+if TYPE_CHECKING:  # torch-free at import: editors and pre-commit hooks read the schema without torch
+    from abstractor.contracts.derived import Derived
 
 
 def validate_tree(tree: SourceTree) -> AbstractionSpec:
