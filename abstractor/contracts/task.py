@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,6 +20,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 from pydantic import BaseModel
+
+from abstractor.errors import did_you_mean
 
 if TYPE_CHECKING:
     from abstractor.contracts.shield import Shield
@@ -47,6 +49,33 @@ class Battery:
     num_envs: int | None = None
     regimes: tuple[str, ...] | None = None
     shield_overrides: dict[str, Any] = field(default_factory=dict)
+
+
+def unknown_names(param: str, names: Iterable[str], known: Sequence[str], what: str) -> list[tuple[str, str]]:
+    """(param, sentence) for each of `names` that is not one of `known` (for `Task.layout_problems`)."""
+    return [
+        (
+            param,
+            f"'{name}' names no {what} of this spec{did_you_mean(name, known)} (known: {', '.join(known)})",
+        )
+        for name in names
+        if name not in known
+    ]
+
+
+def missing_names(param: str, names: Iterable[str], given: Iterable[str], what: str) -> list[tuple[str, str]]:
+    """(param, sentence) for each of `names` (the spec's channels) that `given` leaves out."""
+    listed = set(given)
+    return [(param, f"{what} '{name}' needs an entry") for name in names if name not in listed]
+
+
+def derived_problems(param: str, entry: str, layout: Layout, outputs: Sequence[str]) -> list[tuple[str, str]]:
+    """(param, sentence) when derived entry `entry` is missing or lacks one of `outputs`."""
+    if entry not in layout.derived:
+        return unknown_names(param, [entry], tuple(layout.derived), "derived entry")
+    have = layout.derived[entry]
+    return [(param, f"derived entry '{entry}' has no output '{o}' (its outputs: {', '.join(have)})")
+            for o in outputs if o not in have]  # fmt: skip
 
 
 def finite_or_none(values: torch.Tensor | Sequence[float]) -> list[float | None]:
@@ -134,6 +163,19 @@ class Task(abc.ABC):
     @abc.abstractmethod
     def terminated(self, provider: Provider) -> torch.Tensor:
         """Bool flags of envs that failed. Shape: (num_envs,)."""
+
+    @classmethod
+    def layout_problems(cls, params: BaseModel, layout: Layout) -> list[tuple[str, str]]:
+        """What in `params` names a channel or a derived entry that the spec lacks.
+
+        `abstractor spec validate` calls it with the spec's names (`layout.regimes` empty) and reports
+        each problem at its param, before anything is collected or trained. Default: none.
+
+        Returns:
+            (param name, one sentence) pairs; `unknown_names`, `missing_names` and `derived_problems`
+            write them.
+        """
+        return []
 
     def observation_layout(self) -> list[tuple[str, int, str]]:
         """The observation's parts in order: (name, width, what it holds and how it is scaled).

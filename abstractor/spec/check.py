@@ -159,6 +159,7 @@ class _CrossChecker:
         channels = self.check_channels(catalog)
         self.check_context()
         self.check_derived(channels, catalog)
+        self.check_task()
         self.check_regime_maps()
         if self.issues:
             return self.spec
@@ -331,6 +332,30 @@ class _CrossChecker:
                     self.error(
                         (*path, "inputs"), f"'{section.plugin}' needs input '{key}', which is not mapped"
                     )
+
+    def check_task(self) -> None:
+        """The task's params against the spec's channel and derived names (`Task.layout_problems`)."""
+        section = self.spec.task
+        if section is None or self.issues:  # names are only worth checking in an otherwise valid spec
+            return
+        found = self.plugin("task", section, ("task",))
+        if found is None:
+            return
+        from abstractor.env.provider import Layout  # torch: only when a spec is validated
+
+        info, params = found
+        derived: dict[str, tuple[str, ...]] = {}
+        for name, entry in self.spec.derived.items():
+            plugin_info = reg.registry("derived").get(entry.plugin)
+            plugin = plugin_info.obj(
+                reg.validate_params(plugin_info.params, entry.params), self.spec.sample_dt
+            )
+            derived[name] = tuple(plugin.outputs())
+        layout = Layout(
+            tuple(c.name for c in self.spec.state), tuple(c.name for c in self.spec.action), derived, ()
+        )
+        for param, message in info.obj.layout_problems(params, layout):
+            self.error(("task", "params", param), message)
 
     def check_regime_maps(self) -> None:
         regimes = self.spec.regimes

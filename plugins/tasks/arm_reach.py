@@ -71,7 +71,14 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from abstractor import registry as reg
 from abstractor.contracts.shield import Shield
-from abstractor.contracts.task import Battery, Task, finite_or_none
+from abstractor.contracts.task import (
+    Battery,
+    Task,
+    derived_problems,
+    finite_or_none,
+    missing_names,
+    unknown_names,
+)
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
@@ -440,6 +447,17 @@ class ArmReach(Task):
             seed=self.segment_seed[seg],
             commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
         )
+
+    @classmethod
+    def layout_problems(cls, params: BaseModel, layout: Layout) -> list[tuple[str, str]]:
+        """The joint state channels, the setpoints (every action channel) and the FK entry."""
+        p = params
+        assert isinstance(p, ArmReachParams)
+        problems = unknown_names("q", p.q, layout.state, "state channel")
+        problems += unknown_names("qd", p.qd, layout.state, "state channel")
+        problems += unknown_names("setpoint", p.setpoint, layout.action, "action channel")
+        problems += missing_names("setpoint", layout.action, p.setpoint, "action channel")
+        return problems + derived_problems("fk", p.fk, layout, POSITION_OUTPUTS)
 
     def observation_layout(self) -> list[tuple[str, int, str]]:
         """The eight parts of the observation (see the module docstring)."""

@@ -64,7 +64,14 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from abstractor import registry as reg
-from abstractor.contracts.task import Battery, Task, finite_or_none
+from abstractor.contracts.task import (
+    Battery,
+    Task,
+    derived_problems,
+    finite_or_none,
+    missing_names,
+    unknown_names,
+)
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
@@ -365,6 +372,18 @@ class PlanarGoalReach(Task):
             ],
             dim=1,
         )
+
+    @classmethod
+    def layout_problems(cls, params: BaseModel, layout: Layout) -> list[tuple[str, str]]:
+        """The pose entry, the speed and yaw-rate state channels, the action ranges and the pedals."""
+        p = params
+        assert isinstance(p, PlanarGoalReachParams)
+        problems = derived_problems("pose", p.pose, layout, POSE_OUTPUTS)
+        for name in ("vx", "vy", "yaw_rate"):
+            problems += unknown_names(name, [getattr(p, name)], layout.state, "state channel")
+        problems += unknown_names("action_range", p.action_range, layout.action, "action channel")
+        problems += missing_names("action_range", layout.action, p.action_range, "action channel")
+        return problems + unknown_names("pedals", p.pedals, layout.action, "action channel")
 
     def observation_layout(self) -> list[tuple[str, int, str]]:
         """The five parts of the observation (see the module docstring)."""

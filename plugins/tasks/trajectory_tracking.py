@@ -63,7 +63,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from abstractor import registry as reg
-from abstractor.contracts.task import Task, finite_or_none
+from abstractor.contracts.task import Task, derived_problems, finite_or_none, missing_names, unknown_names
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
@@ -425,6 +425,21 @@ class TrajectoryTracking(Task):
             seed=self.segment_seed[seg],
             commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
         )
+
+    @classmethod
+    def layout_problems(cls, params: BaseModel, layout: Layout) -> list[tuple[str, str]]:
+        """The pose entry, the tracked/roll/pitch state channels and every per-action-channel param."""
+        p = params
+        assert isinstance(p, TrajectoryTrackingParams)
+        state, action = layout.state, layout.action
+        problems = derived_problems("pose", p.pose, layout, POSE_OUTPUTS)
+        problems += unknown_names("tracked", p.tracked, state, "state channel")
+        for name in ("roll", "pitch"):
+            value = getattr(p, name)
+            problems += unknown_names(name, [value] if value is not None else [], state, "state channel")
+        for name in ("action_scale", "action_range", "rate_limits", "action_mean", "pedals"):
+            problems += unknown_names(name, getattr(p, name) or [], action, "action channel")
+        return problems + missing_names("action_scale", action, p.action_scale, "action channel")
 
     def observation_layout(self) -> list[tuple[str, int, str]]:
         """The six parts of the observation (see the module docstring)."""
