@@ -112,7 +112,7 @@ def make_env(
 
 def _backend_env(spec: AbstractionSpec, num_envs: int, seed: int, runs_dir: str | Path) -> TaskEnv:
     """The spec's task inside the simulator, from rest-start recordings of its training regimes."""
-    from abstractor.dynamics.checkpoint import read_meta
+    from abstractor.dynamics.checkpoint import context_length, read_meta
     from abstractor.dynamics.train import selected_checkpoint, train_dir
     from abstractor.env.backend_provider import BackendProvider
     from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
@@ -123,7 +123,7 @@ def _backend_env(spec: AbstractionSpec, num_envs: int, seed: int, runs_dir: str 
     meta = read_meta(selected_checkpoint(train_dir(spec, runs_dir)))
     backend = build_backend(spec)
     derived = derived_plugins(spec, meta.projection)
-    history = history_length(spec, int(meta.model_params.get("context", 16)))
+    history = history_length(spec, context_length(meta.model_plugin, meta.model_params, meta.projection))
     regimes = [r for r, regime in spec.regimes.items() if not regime.held_out]
     per_regime = math.ceil(num_envs / len(regimes))
     segments = [s for r in regimes for s in record_references(spec, backend, meta.projection, derived, r, per_regime,

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel
+from pydantic import BaseModel, ConfigDict, Field
 
 from abstractor.errors import did_you_mean
 
@@ -49,6 +49,30 @@ class Battery:
     num_envs: int | None = None
     regimes: tuple[str, ...] | None = None
     shield_overrides: dict[str, Any] = field(default_factory=dict)
+
+
+class TaskParams(BaseModel):
+    """The params every task has, which the pipeline reads: a task plugin's params model derives from it.
+
+    A task redeclares a field to give it its own default or description.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    action_repeat: int = Field(default=5, ge=1, description="Model steps one policy action is held for.")
+    history: int = Field(
+        default=10,
+        ge=1,
+        description="Policy steps of history the task keeps; warm starts cover history × action_repeat samples.",
+    )
+    reference_s: float = Field(
+        default=11.0, gt=0, description="Seconds of each reference segment after its warm-start history."
+    )
+    seed: int = Field(default=0, description="Seed of the task's generator (resets, goals).")
+    evaluation: bool = Field(
+        default=False,
+        description="Env i starts from segment i mod the number of segments (transfer sets it).",
+    )
 
 
 def unknown_names(param: str, names: Iterable[str], known: Sequence[str], what: str) -> list[tuple[str, str]]:

@@ -133,6 +133,13 @@ def build_model(
     return members[0] if ensemble == 1 else Ensemble(members)
 
 
+def context_length(plugin: str, params: dict[str, Any], projection: Projection) -> int:
+    """The training window (`DynamicsModel.context_length`) of a model plugin with `params`, built without
+    memory (on torch's meta device): how many samples of history a warm start must cover."""
+    with torch.device("meta"):
+        return build_model(plugin, params, projection).context_length
+
+
 def load_model(path: Path, expected: CheckpointMeta | None = None) -> tuple[DynamicsModel, CheckpointMeta]:
     """Load a checkpoint, refusing one that does not match `expected` (model, projection, dataset).
 

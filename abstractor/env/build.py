@@ -10,7 +10,7 @@ from abstractor import registry as reg
 from abstractor.contracts.backend import Backend
 from abstractor.contracts.derived import Derived
 from abstractor.contracts.shield import Shield
-from abstractor.contracts.task import Task
+from abstractor.contracts.task import Task, TaskParams
 from abstractor.dynamics.projection import Projection
 from abstractor.env.provider import Layout
 from abstractor.env.references import Segment
@@ -43,6 +43,22 @@ def build_shield(spec: AbstractionSpec) -> Shield | None:
     info = reg.shields.get(spec.shield.plugin)
     shield: Shield = info.obj(validate_params(info.params, spec.shield.params))
     return shield
+
+
+def task_params(spec: AbstractionSpec) -> TaskParams:
+    """The spec's validated task params (`TaskParams`: what the pipeline reads of every task).
+
+    Raises:
+        UsageError: no task section, or a task plugin whose params model does not derive from TaskParams.
+    """
+    if spec.task is None:
+        raise UsageError(f"spec '{spec.name}' has no task section")
+    info = reg.tasks.get(spec.task.plugin)
+    params = validate_params(info.params, spec.task.params)
+    if not isinstance(params, TaskParams):
+        raise UsageError(f"task plugin '{spec.task.plugin}': its params model {info.params.__name__} must derive "
+                         "from abstractor.contracts.task.TaskParams (reference_s, history, action_repeat)")  # fmt: skip
+    return params
 
 
 def build_task(

@@ -31,7 +31,7 @@ from abstractor.dynamics.train import (
     train_dir,
     train_key,
 )
-from abstractor.env.build import build_shield, build_task, derived_plugins
+from abstractor.env.build import build_shield, build_task, derived_plugins, task_params
 from abstractor.env.nrd_provider import NRDProvider
 from abstractor.env.references import Segment, segments_from_dataset
 from abstractor.env.task_env import RslRlVecEnv, TaskEnv
@@ -97,18 +97,15 @@ def learn_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
 
 
 def reference_length(spec: AbstractionSpec) -> int:
-    """Samples of a reference: the task's `reference_s` (11 s by default)."""
-    assert spec.task is not None
-    seconds = float(spec.task.params.get("reference_s", 11.0))
-    return round(seconds / spec.sample_dt)
+    """Samples of a reference: the task's `reference_s`."""
+    return round(task_params(spec).reference_s / spec.sample_dt)
 
 
 def history_length(spec: AbstractionSpec, model_context: int) -> int:
-    """Warm-start samples: enough for the NRD's context and the task's own history."""
-    assert spec.task is not None
-    params = spec.task.params
-    task_history = int(params.get("history", 10)) * int(params.get("action_repeat", 5))
-    return max(model_context, task_history) + 1
+    """Warm-start samples: enough for the NRD's context (`DynamicsModel.context_length`) and the task's
+    own history (`TaskParams.history` policy steps of `action_repeat` samples)."""
+    params = task_params(spec)
+    return max(model_context, params.history * params.action_repeat) + 1
 
 
 def nrd_env(

@@ -39,7 +39,7 @@ from abstractor import registry as reg
 from abstractor.contracts.backend import Simulation
 from abstractor.contracts.shield import Shield
 from abstractor.data.metadata import collection_key
-from abstractor.dynamics.checkpoint import load_model, read_meta
+from abstractor.dynamics.checkpoint import context_length, load_model, read_meta
 from abstractor.dynamics.train import selected_checkpoint, train_dir
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
@@ -143,7 +143,7 @@ def _transfer(
     backend = build_backend(spec)
     derived = derived_plugins(spec, projection)
     regimes = spec.transfer.regimes or tuple(spec.regimes)
-    history = history_length(spec, int(meta.model_params.get("context", 16)))
+    history = history_length(spec, context_length(meta.model_plugin, meta.model_params, projection))
     length = reference_length(spec)
     starts: dict[str, list[Segment]] = {}
     say(f"  transfer: {spec.transfer.references_per_regime} rest-start references per regime "

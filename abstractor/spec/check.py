@@ -341,9 +341,14 @@ class _CrossChecker:
         found = self.plugin("task", section, ("task",))
         if found is None:
             return
+        from abstractor.contracts.task import TaskParams
         from abstractor.env.provider import Layout  # torch: only when a spec is validated
 
         info, params = found
+        if not isinstance(params, TaskParams):
+            self.error(("task", "plugin"), f"task plugin '{section.plugin}': its params model {info.params.__name__} "
+                       "must derive from abstractor.contracts.task.TaskParams (reference_s, history, action_repeat)")  # fmt: skip
+            return
         derived: dict[str, tuple[str, ...]] = {}
         for name, entry in self.spec.derived.items():
             plugin_info = reg.registry("derived").get(entry.plugin)

@@ -21,6 +21,7 @@ from abstractor.contracts.learner import Learner
 from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import Task
 from abstractor.data.reader import Dataset
+from abstractor.dynamics.checkpoint import context_length
 from abstractor.dynamics.projection import Projection
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
@@ -53,7 +54,9 @@ def _references(
     spec = load_spec(path, profile, list(overrides))
     backend = build_backend(spec)
     projection = Projection.from_spec(spec, cast(Dataset, _Catalog.of(backend)))
-    context = int(spec.model.params.get("context", 16)) if spec.model is not None else 1
+    context = (
+        context_length(spec.model.plugin, spec.model.params, projection) if spec.model is not None else 1
+    )
     segments = record_references(spec, backend, projection, derived_plugins(spec, projection),
                                  spec.training_regimes[0], count, reference_length(spec),
                                  history_length(spec, context), seed=0)  # fmt: skip

@@ -74,6 +74,7 @@ from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import (
     Battery,
     Task,
+    TaskParams,
     derived_problems,
     finite_or_none,
     missing_names,
@@ -91,7 +92,7 @@ CANDIDATES = 32
 MAX_ROUNDS = 200
 
 
-class ArmReachParams(BaseModel):
+class ArmReachParams(TaskParams):
     """Params of `arm_reach` (defaults: the tracked vehicle's arm, `specs/arm.yaml`)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)

@@ -67,6 +67,7 @@ from abstractor import registry as reg
 from abstractor.contracts.task import (
     Battery,
     Task,
+    TaskParams,
     derived_problems,
     finite_or_none,
     missing_names,
@@ -93,7 +94,7 @@ PAPER_FIGURE8_HALF_WIDTH = 30.0
 Policy Evaluation for Tracked Vehicle and Robot Arm); y spans ±A/2 on the lemniscate."""
 
 
-class PlanarGoalReachParams(BaseModel):
+class PlanarGoalReachParams(TaskParams):
     """Params of `planar_goal_reach` (defaults: the NRD paper's tracked-vehicle goal task)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)

@@ -63,7 +63,14 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from abstractor import registry as reg
-from abstractor.contracts.task import Task, derived_problems, finite_or_none, missing_names, unknown_names
+from abstractor.contracts.task import (
+    Task,
+    TaskParams,
+    derived_problems,
+    finite_or_none,
+    missing_names,
+    unknown_names,
+)
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
@@ -84,7 +91,7 @@ def _positive(values: dict[str, float], what: str) -> dict[str, float]:
     return values
 
 
-class TrajectoryTrackingParams(BaseModel):
+class TrajectoryTrackingParams(TaskParams):
     """Params of `trajectory_tracking` (defaults: the NRD paper's HMMWV tracking task)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)

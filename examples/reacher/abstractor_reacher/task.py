@@ -43,10 +43,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from abstractor import registry as reg
-from abstractor.contracts.task import Battery, Task
+from abstractor.contracts.task import Battery, Task, TaskParams
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
@@ -59,7 +59,7 @@ CANDIDATES = 16
 MAX_ROUNDS = 100
 
 
-class ReacherReachParams(BaseModel):
+class ReacherReachParams(TaskParams):
     """Params of `reacher_reach` (defaults: `examples/reacher/specs/reacher.yaml`)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
