@@ -38,7 +38,9 @@ def test_the_pipeline_reads_the_typed_params() -> None:
 
 
 def test_context_length_comes_from_the_model_not_a_param_name() -> None:
-    projection = Projection(("a", "b"), ("s.a", "s.b"), (False, False), ("u",), ("c.u",), (-1.0,), (1.0,), {"r": ()})
+    projection = Projection(
+        ("a", "b"), ("s.a", "s.b"), (False, False), ("u",), ("c.u",), (-1.0,), (1.0,), {"r": ()}
+    )
     rope = {"n_layer": 1, "n_head": 2, "n_embd": 8, "context": 12, "position": "rope", "window": 3}
     assert context_length("causal_transformer", rope, projection) == 12
     assert context_length("mlp_window", {"history": 5}, projection) == 5
@@ -60,4 +62,7 @@ def test_a_task_without_task_params_is_refused_at_validate(loose_task: str, tmp_
     spec.write_text(f"extends: {SPEC}\ntask:\n  plugin: {loose_task}\n")
     result = CliRunner().invoke(app, ["spec", "validate", str(spec)])
     assert result.exit_code == 2
-    assert "task.plugin" in result.output and "must derive from abstractor.contracts.task.TaskParams" in result.output
+    assert (
+        "task.plugin" in result.output
+        and "must derive from abstractor.contracts.task.TaskParams" in result.output
+    )
