@@ -439,10 +439,10 @@ API_MODULES = (
     "abstractor.contracts.excitation",
     "abstractor.contracts.derived",
     "abstractor.contracts.model",
+    "abstractor.contracts.env",
     "abstractor.contracts.task",
     "abstractor.contracts.shield",
     "abstractor.contracts.learner",
-    "abstractor.env.provider",
     "abstractor.env.references",
     "abstractor.testing",
 )

@@ -124,7 +124,7 @@ def test_every_builtin_plugin_is_documented(site: Path) -> None:
 API_MODULES = [
     *(f"abstractor.contracts.{kind}" for kind in ("backend", "excitation", "derived", "model", "task", "shield",
                                                    "learner")),
-    "abstractor.env.provider",
+    "abstractor.contracts.env",
     "abstractor.env.references",
 ]  # fmt: skip
 

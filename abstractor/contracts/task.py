@@ -24,9 +24,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from abstractor.errors import did_you_mean
 
 if TYPE_CHECKING:
+    from abstractor.contracts.env import Layout, Provider, Segment, WarmStart
     from abstractor.contracts.shield import Shield
-    from abstractor.env.provider import Layout, Provider, WarmStart
-    from abstractor.env.references import Segment
 
 
 @dataclass(frozen=True)

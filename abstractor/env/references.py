@@ -12,7 +12,6 @@ import hashlib
 import os
 import zipfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,78 +21,15 @@ import torch
 from abstractor import registry as reg
 from abstractor.contracts.backend import Backend
 from abstractor.contracts.derived import Derived
+from abstractor.contracts.env import Segment, check_segments  # noqa: F401 - re-exported for tasks
 from abstractor.data.reader import Dataset
 from abstractor.dynamics.projection import Projection
-from abstractor.env.provider import Layout
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
 from abstractor.runs import KEY_LENGTH, canonical_json, run_dir
 from abstractor.spec import AbstractionSpec
 
 DerivedPlugins = Mapping[str, tuple[Derived, list[int]]]
-
-
-@dataclass(frozen=True)
-class Segment:
-    """One reference.
-
-    The pipeline's segments hold float64 CPU tensors; sample k is k sample periods into the recording.
-
-    Attributes:
-        regime: Regime name.
-        seed: Scene seed (rebuilds the simulator's terrain).
-        history: Leading samples that form the warm-start history; the reference proper follows.
-        z: States. Shape: (history + length, n_state).
-        a: Actions applied after each state. Shape: like z with n_action.
-        derived: Derived outputs per entry, zero at sample 0. Shape: (history + length, n_outputs).
-        commands: Backend commands from the simulator's reset to sample `history − 1`, or None when
-            the segment cannot be replayed (a mid-episode window). Shape: (history − 1, n_commands).
-            Learning's segments (windows of dataset episodes) have None; transfer's (rest-start
-            recordings) have them, and the simulator needs them to reach the start.
-        source: Where it came from, for reports.
-    """
-
-    regime: str
-    seed: int
-    history: int
-    z: torch.Tensor
-    a: torch.Tensor
-    derived: dict[str, torch.Tensor]
-    commands: torch.Tensor | None
-    source: str
-
-    @property
-    def length(self) -> int:
-        """Samples after the history."""
-        return self.z.shape[0] - self.history
-
-
-def check_segments(segments: Sequence[Segment], layout: Layout, task: str, min_history: int = 1) -> int:
-    """Check that `segments` fit a task on `layout`; returns their shared history.
-
-    Raises:
-        UsageError: no segments, differing or too short histories, a regime the layout lacks, a missing
-            derived entry, or state / action widths unlike the layout's.
-    """
-    if not segments:
-        raise UsageError(f"{task} needs at least one segment")
-    histories = {s.history for s in segments}
-    if len(histories) != 1 or min(histories) < min_history:
-        raise UsageError(
-            f"the segments of {task} must share one history of >= {min_history} samples, got {sorted(histories)}"
-        )
-    for k, s in enumerate(segments):
-        if s.regime not in layout.regimes:
-            raise UsageError(f"segment {k} ({s.source}) has regime '{s.regime}', not one of {layout.regimes}")
-        missing = [name for name in layout.derived if name not in s.derived]
-        if missing:
-            raise UsageError(f"segment {k} ({s.source}) lacks the derived entries {missing}")
-        if s.z.shape[1] != len(layout.state) or s.a.shape[1] != len(layout.action):
-            raise UsageError(
-                f"segment {k} ({s.source}) has {s.z.shape[1]} states and {s.a.shape[1]} actions; the "
-                f"layout has {len(layout.state)} and {len(layout.action)}"
-            )
-    return histories.pop()
 
 
 def recordings_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:

@@ -70,6 +70,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from abstractor import registry as reg
+from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
 from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import (
     Battery,
@@ -80,8 +81,6 @@ from abstractor.contracts.task import (
     missing_names,
     unknown_names,
 )
-from abstractor.env.provider import Layout, Provider, WarmStart
-from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
 from plugins.derived.arm_fk import arm_kinematics
 from plugins.tracked.arm import JOINTS, LOWER, UPPER

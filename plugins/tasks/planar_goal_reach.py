@@ -64,6 +64,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from abstractor import registry as reg
+from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
 from abstractor.contracts.task import (
     Battery,
     Task,
@@ -73,8 +74,6 @@ from abstractor.contracts.task import (
     missing_names,
     unknown_names,
 )
-from abstractor.env.provider import Layout, Provider, WarmStart
-from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
 from plugins.tasks.trajectory_tracking import POSE_OUTPUTS, world_to_body
 

@@ -63,6 +63,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from abstractor import registry as reg
+from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
 from abstractor.contracts.task import (
     Task,
     TaskParams,
@@ -71,8 +72,6 @@ from abstractor.contracts.task import (
     missing_names,
     unknown_names,
 )
-from abstractor.env.provider import Layout, Provider, WarmStart
-from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
 
 POSE_OUTPUTS = ("x", "y", "yaw")
@@ -621,7 +620,7 @@ class TrajectoryTracking(Task):
         cls, battery: str, episodes: list[dict[str, Any]], summary: dict[str, dict[str, float]], out: Path
     ) -> list[Path]:
         """Reference vs driven XY paths per regime and the median XY RMSE bars (with `transfer.csv`)."""
-        from abstractor.report.html import transfer_figures
+        from plugins.tasks.tracking_figures import transfer_figures
 
         return transfer_figures({"references": episodes, "summary": summary}, out)
 

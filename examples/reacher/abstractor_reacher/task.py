@@ -46,9 +46,8 @@ import torch
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from abstractor import registry as reg
+from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
 from abstractor.contracts.task import Battery, Task, TaskParams
-from abstractor.env.provider import Layout, Provider, WarmStart
-from abstractor.env.references import Segment, check_segments
 from abstractor.errors import UsageError
 from abstractor_reacher.kinematics import reacher_kinematics
 from abstractor_reacher.model import JOINTS, LINK0, LINK1

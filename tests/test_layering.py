@@ -1,0 +1,31 @@
+"""The layers a plugin may reach: the contracts, the registry, `abstractor.testing`, never the env or report layer."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+from tests.conftest import ROOT
+
+FORBIDDEN = ("abstractor.env", "abstractor.report", "abstractor.pipeline", "abstractor.dynamics.train")
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every module a file imports, at any depth (function-local imports included)."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(node.module)
+    return found
+
+
+def test_no_plugin_imports_the_env_or_report_layer() -> None:
+    files = sorted([*(ROOT / "plugins").rglob("*.py"), *(ROOT / "examples").rglob("abstractor_*/*.py")])
+    assert len(files) > 20
+    offenders = {
+        str(path.relative_to(ROOT)): sorted(m for m in imported_modules(path) if m.startswith(FORBIDDEN))
+        for path in files
+    }
+    assert {path: modules for path, modules in offenders.items() if modules} == {}
