@@ -66,3 +66,20 @@ def test_a_task_without_task_params_is_refused_at_validate(loose_task: str, tmp_
         "task.plugin" in result.output
         and "must derive from abstractor.contracts.task.TaskParams" in result.output
     )
+
+
+@pytest.mark.parametrize(("plugin", "params", "key"), [("causal_transformer", "{}", "context"),
+                                                       ("mlp_window", "{history: 8}", "history")])  # fmt: skip
+def test_the_history_search_writes_the_models_own_param(plugin: str, params: str, key: str) -> None:
+    """`search.history` changes what the model plugin says its history is (`history_params`)."""
+    from abstractor.search.space import SearchSpace
+
+    spec = load_spec(SPEC, "smoke", [f"model.plugin={plugin}", f"model.params={params}"])
+    space = SearchSpace.of(spec)
+    histories = {space.value(c, "history") for c in space.grid()}
+    assert histories == {8, 4}
+    for candidate in space.grid():
+        history = space.value(candidate, "history")
+        overrides = space.overrides(candidate)
+        assert f"model.params.{key}={history}" in overrides
+        assert load_spec(SPEC, "smoke", [f"model.plugin={plugin}", f"model.params={params}", *overrides])

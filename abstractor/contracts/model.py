@@ -9,6 +9,7 @@ reset. Models that cannot stream are run by recomputing their window (`abstracto
 from __future__ import annotations
 
 import abc
+from typing import Any
 
 import torch
 from pydantic import BaseModel
@@ -113,6 +114,15 @@ class DynamicsModel(torch.nn.Module, abc.ABC):
         Recomputing over the last `receptive_field` tokens reproduces a full forward pass exactly.
         """
         return self.context_length
+
+    @classmethod
+    def history_params(cls, history: int) -> dict[str, Any] | None:
+        """The params to merge over this model's so that it sees `history` tokens: what the history
+        dimension of `abstractor search` writes. None: the model has no history length to change.
+
+        The length a trained model sees is `context_length`.
+        """
+        return None
 
     def with_context(self, context: int) -> DynamicsModel | None:
         """A freshly initialized model of this architecture that attends to the last `context` tokens.

@@ -161,6 +161,22 @@ class SearchSpace:
             for name, options in self.search.alternatives.items()
         }
 
+    def history_params(self, history: int) -> dict[str, Any]:
+        """The model params a history of `history` tokens changes (`DynamicsModel.history_params`).
+
+        Raises:
+            UsageError: the spec's model has no history length to search over.
+        """
+        from abstractor import registry as reg
+
+        model = self.spec.model
+        if model is None:
+            raise UsageError("search.history needs a model section")
+        changed = reg.models.get(model.plugin).obj.history_params(history)
+        if changed is None:
+            raise UsageError(f"search.history: model '{model.plugin}' has no history length to change")
+        return changed
+
     def dropped_channels(self, params: Params) -> set[str]:
         dropped = {
             c
@@ -220,7 +236,7 @@ class SearchSpace:
             out += [f"regimes.{name}.context={{}}" for name in spec.regimes]
         history = self.value(params, "history")
         if history is not None:
-            out.append(f"model.params.context={history}")
+            out += [f"model.params.{k}={yaml_value(v)}" for k, v in self.history_params(history).items()]
         size = self.value(params, "model_size")
         if size is not None:
             out += [f"model.params.{k}={yaml_value(v)}" for k, v in self.search.model_sizes[size].items()]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from typing import Any
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field
@@ -46,6 +47,11 @@ class WindowMLP(DynamicsModel):
     @property
     def context_length(self) -> int:
         return self.params.history
+
+    @classmethod
+    def history_params(cls, history: int) -> dict[str, Any]:
+        """The window `history`."""
+        return {"history": history}
 
     def with_context(self, context: int) -> WindowMLP:
         """Same widths over the last `context` tokens."""

@@ -16,7 +16,7 @@ full receptive field, so rollouts longer than the training window stay within wh
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -228,6 +228,11 @@ class CausalTransformer(DynamicsModel):
         if p.window is None:
             return None
         return p.n_layer * (p.window - 1) + 1
+
+    @classmethod
+    def history_params(cls, history: int) -> dict[str, Any]:
+        """The training window `context` (a `window` stays as it is)."""
+        return {"context": history}
 
     def with_context(self, context: int) -> CausalTransformer:
         """Same blocks; rotary models get a `context`-token window, learned ones a `context` window."""
