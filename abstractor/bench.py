@@ -9,7 +9,8 @@ Everything is measured in one process, one after the other, so the ratios hold o
 3. the NRD environment: the spec's task over `envs` copies of the trained model (or fresh weights when
    none is trained yet), task observations, rewards, derived outputs and resets included, in dynamics
    steps/s (env transitions x action repeat, the paper's measure), and the same env as one model and
-   as an N-member ensemble (fresh weights, back to back: what an ensemble costs);
+   as an N-member ensemble (fresh weights, back to back: what an ensemble costs), and the same env
+   inside the spec's learner for a few iterations, its update included (the paper's measure);
 4. the backend's single-process steps/s and real-time factor per regime, driven by the spec's
    excitation, and the NRD-to-backend ratio per regime.
 """
@@ -147,6 +148,35 @@ def speedups(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def _bench_env(
+    spec: AbstractionSpec, runs_dir: str | Path, envs: int, device: torch.device, mode: str, say: Say,
+    members: int | None,
+) -> tuple[Any, DynamicsModel, bool]:  # fmt: skip
+    """The spec's NRD env over `envs` copies of its trained NRD, or of fresh weights (`members`, or none
+    trained yet); with the model and whether its weights are the trained ones."""
+    from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
+    from abstractor.env.learn import nrd_env
+
+    if spec.task is None or spec.learner is None or spec.model is None:
+        raise UsageError(f"spec '{spec.name}' needs model, task and learner sections to bench its NRD env")
+    nrd = train_dir(spec, runs_dir)
+    trained = members is None and (nrd / "selection.json").is_file()
+    if trained:
+        prep = prepare(spec, runs_dir, nrd)
+        model, meta = load_model(selected_checkpoint(nrd), prep.meta)
+        env, _ = nrd_env(spec, prep, model, meta.normalization, envs, mode=mode, device=device)  # type: ignore[arg-type]
+        return env, model, trained
+    if members is None:
+        say("  (no trained NRD for this spec yet: fresh weights and synthetic warm starts, no dataset; "
+            "the cost per step is the same)")  # fmt: skip
+    torch.manual_seed(spec.training.seed)
+    count = members if members is not None else spec.model.ensemble
+    projection = synthetic_projection(spec)
+    model = build_model(spec.model.plugin, dict(spec.model.params), projection, count,
+                        seed=spec.training.seed if count > 1 else None)  # fmt: skip
+    return synthetic_nrd_env(spec, projection, model, envs, device, mode), model, trained
+
+
 def nrd_environment(
     spec: AbstractionSpec,
     runs_dir: str | Path,
@@ -163,27 +193,7 @@ def nrd_environment(
         members: Measure fresh weights of the spec's model as an ensemble of this many members (1: a
             single model) instead of the trained NRD.
     """
-    from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
-    from abstractor.env.learn import nrd_env
-
-    if spec.task is None or spec.learner is None or spec.model is None:
-        raise UsageError(f"spec '{spec.name}' needs model, task and learner sections to bench its NRD env")
-    nrd = train_dir(spec, runs_dir)
-    trained = members is None and (nrd / "selection.json").is_file()
-    if trained:
-        prep = prepare(spec, runs_dir, nrd)
-        model, meta = load_model(selected_checkpoint(nrd), prep.meta)
-        env, _ = nrd_env(spec, prep, model, meta.normalization, envs, mode=mode, device=device)  # type: ignore[arg-type]
-    else:
-        if members is None:
-            say("  (no trained NRD for this spec yet: fresh weights and synthetic warm starts, no dataset; "
-                "the cost per step is the same)")  # fmt: skip
-        torch.manual_seed(spec.training.seed)
-        count = members if members is not None else spec.model.ensemble
-        projection = synthetic_projection(spec)
-        model = build_model(spec.model.plugin, dict(spec.model.params), projection, count,
-                            seed=spec.training.seed if count > 1 else None)  # fmt: skip
-        env = synthetic_nrd_env(spec, projection, model, envs, device, mode)
+    env, model, trained = _bench_env(spec, runs_dir, envs, device, mode, say, members)
     generator = torch.Generator(device="cpu").manual_seed(0)
     actions = torch.rand(16, envs, env.num_actions, generator=generator).mul_(2).sub_(1).to(device)
     calls = [0]
@@ -199,7 +209,7 @@ def nrd_environment(
         "num_envs": envs,
         "members": model.n_members if isinstance(model, Ensemble) else 1,
         "trained_weights": trained,
-        "streaming": type(env.provider.streamer).__name__ != "RecomputeStreamer",  # type: ignore[attr-defined]
+        "streaming": type(env.provider.streamer).__name__ != "RecomputeStreamer",
         "action_repeat": repeat,
         "transitions_per_s": envs / per_step,
         "dynamics_steps_per_s": envs * repeat / per_step,
@@ -208,6 +218,47 @@ def nrd_environment(
     say(f"  {what}, {envs} envs: {result['transitions_per_s']:.0f} transitions/s = "
         f"{result['dynamics_steps_per_s']:.0f} dynamics steps/s (action repeat {repeat})")  # fmt: skip
     return result
+
+
+def during_learning(
+    spec: AbstractionSpec,
+    runs_dir: str | Path,
+    envs: int,
+    iterations: int,
+    device: torch.device,
+    say: Say = _quiet,
+) -> dict[str, Any]:
+    """Dynamics steps/s inside the spec's learner, its update included (the paper's measure of throughput):
+    `iterations` learner iterations on `envs` copies of the NRD, timed from the end of the first.
+
+    The learner's logs and checkpoints go to a temporary folder and its console output is discarded.
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    from abstractor.env.task_env import RslRlVecEnv
+
+    assert spec.learner is not None
+    if iterations < 2:
+        raise UsageError("bench: the learning measurement needs at least 2 learner iterations")
+    env, _, _ = _bench_env(spec, runs_dir, envs, device, "auto", say, None)
+    info = reg.learners.get(spec.learner.plugin)
+    learner = info.obj(validate_params(info.params, {**spec.learner.params, "iterations": iterations}))
+    set_progress = getattr(learner, "set_progress", None)
+    if set_progress is None:
+        raise UsageError(f"bench: learner '{spec.learner.plugin}' reports no iterations to time")
+    marks: list[tuple[float, int]] = []
+    set_progress(lambda done, total, reward: marks.append((time.perf_counter(), env.total_steps)))
+    with tempfile.TemporaryDirectory() as log_dir, contextlib.redirect_stdout(io.StringIO()):
+        learner.learn(RslRlVecEnv(env), Path(log_dir))
+    (t0, s0), (t1, s1) = marks[0], marks[-1]
+    repeat = env.task.action_repeat
+    rate = (s1 - s0) * envs * repeat / (t1 - t0)
+    say(f"  inside {spec.learner.plugin} ({envs} envs, {iterations - 1} timed iterations, update included): "
+        f"{rate:.0f} dynamics steps/s")  # fmt: skip
+    return {"learner": spec.learner.plugin, "num_envs": envs, "timed_iterations": len(marks) - 1,
+            "action_repeat": repeat, "dynamics_steps_per_s": rate}  # fmt: skip
 
 
 def ensemble_cost(
@@ -275,12 +326,15 @@ def bench(
     backend_bench: bool = True,
     cuda_graph: bool = False,
     ensemble: int = 5,
+    learn_iterations: int = 3,
 ) -> dict[str, Any]:
     """Run every measurement (the env and backend parts can be skipped); see the module docstring.
 
     Args:
         ensemble: Also measure the NRD env with fresh weights as one model and as an ensemble of this
             many members (< 2: skip).
+        learn_iterations: Also measure the NRD env inside the spec's learner over this many iterations,
+            its update included (< 2: skip).
     """
     if spec.model is None:
         raise UsageError(f"spec '{spec.name}' has no model section to benchmark")
@@ -300,6 +354,13 @@ def bench(
     if env_bench:
         say("NRD environment ...")
         env = nrd_environment(spec, runs_dir, envs, seconds * 3, dev, say=say)
+    learning: dict[str, Any] | None = None
+    if env_bench and learn_iterations > 1 and spec.learner is not None:
+        say(f"NRD environment inside the learner ({learn_iterations} iterations) ...")
+        learning = during_learning(spec, runs_dir, envs, learn_iterations, dev, say)
+        if env is not None:
+            learning["over_pure_env"] = learning["dynamics_steps_per_s"] / env["dynamics_steps_per_s"]
+            say(f"  {learning['over_pure_env']:.2f} x the pure NRD env rate")
     members: dict[str, Any] | None = None
     if env_bench and ensemble > 1:
         say(f"NRD environment, one model and a {ensemble}-member ensemble (fresh weights) ...")
@@ -325,6 +386,7 @@ def bench(
         "passes": rows,
         "streaming_speedup": speedups(rows),
         "env": env,
+        "learning": learning,
         "ensemble": members,
         "backend": backend,
         "nrd_over_backend": ratios,

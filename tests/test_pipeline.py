@@ -232,5 +232,22 @@ def test_bench_measures_streaming_recompute_env_and_backend(
     assert members["ratio_to_ideal"] == pytest.approx(5 * members["ratio"])
     printed = " ".join(result.output.split())  # rich wraps lines at the terminal width
     assert "5-member ensemble" in printed and "x the ideal 1/5" in printed
+    # The paper's throughput: the NRD env inside PPO, its update included, beside the pure env rate.
+    learning = bench["learning"]
+    assert learning["learner"] == "rsl_rl.ppo" and learning["timed_iterations"] == 2
+    assert learning["dynamics_steps_per_s"] > 0
+    assert learning["over_pure_env"] == pytest.approx(
+        learning["dynamics_steps_per_s"] / bench["env"]["dynamics_steps_per_s"]
+    )
+    assert "inside rsl_rl.ppo (update included" in printed and "x the pure NRD env" in printed
     bad = CliRunner().invoke(app, ["bench", str(SPEC), "-p", "smoke", "--batch", "4,x"])
     assert bad.exit_code == 2 and "--batch must be comma-separated integers" in bad.output
+
+
+def test_learn_prints_the_throughput_of_learning(smoke_run: tuple[Path, str]) -> None:
+    """`abstractor learn` (cached here) prints the dynamics steps/s of PPO, update included."""
+    runs, _ = smoke_run
+    result = CliRunner().invoke(app, ["learn", str(SPEC), "-p", "smoke", "--runs-dir", str(runs)])
+    assert result.exit_code == 0, result.output
+    printed = " ".join(result.output.split())
+    assert "dynamics steps/s inside the NRD, update included" in printed

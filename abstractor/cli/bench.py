@@ -47,6 +47,12 @@ def bench_command(
     ensemble: Annotated[
         int, typer.Option(min=0, help="Members of the ensemble measured beside one model (0 or 1: skip).")
     ] = 5,
+    learn_iterations: Annotated[
+        int,
+        typer.Option(
+            min=0, help="Learner iterations timed with the NRD env inside, update included (0 or 1: skip)."
+        ),
+    ] = 3,
 ) -> None:
     """NRD throughput (streaming vs recompute, env steps/s) against the backend, in one run."""
     from abstractor.bench import bench
@@ -56,7 +62,8 @@ def bench_command(
     resolved = load_spec(spec, profile, override or [])
     result = bench(resolved, runs_dir, _ints(batch, "--batch"), _ints(context, "--context"), envs, seconds,
                    backend_seconds, device, dtype, say=lambda m: console.print(m, highlight=False),
-                   env_bench=env, backend_bench=backend, cuda_graph=cuda_graph, ensemble=ensemble)  # fmt: skip
+                   env_bench=env, backend_bench=backend, cuda_graph=cuda_graph, ensemble=ensemble,
+                   learn_iterations=learn_iterations)  # fmt: skip
     show(result)
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
@@ -102,6 +109,12 @@ def show(result: dict[str, Any]) -> None:
     mode = "streaming" if env["streaming"] else "recomputing"
     console.print(f"NRD env: {env['transitions_per_s']:,.0f} transitions/s x action repeat "
                   f"{env['action_repeat']} ({mode}, {weights} weights)", highlight=False)  # fmt: skip
+    learning = result.get("learning")
+    if learning:
+        ratio = learning.get("over_pure_env")
+        console.print(f"inside {learning['learner']} (update included, {learning['timed_iterations']} iterations): "
+                      f"{learning['dynamics_steps_per_s']:,.0f} dynamics steps/s"
+                      + (f" = {ratio:.2f} x the pure NRD env" if ratio is not None else ""), highlight=False)  # fmt: skip
     members = result.get("ensemble")
     if members:
         single, ensemble = members["single"], members["ensemble"]

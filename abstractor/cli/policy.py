@@ -23,6 +23,16 @@ def learn_command(spec: SpecPath, profile: ProfileOpt = None, override: Override
 
     out = learn(load_spec(spec, profile, override or []), runs_dir)
     console.print(f"policy exported under {out}", highlight=False)
+    print_throughput(out)
+
+
+def print_throughput(policy: Path) -> None:
+    """The dynamics steps/s of a policy's learning, update included (its `throughput.json`)."""
+    path = policy / "throughput.json"
+    if path.is_file():
+        t = json.loads(path.read_text())
+        console.print(f"learning: {t['dynamics_steps_per_s']:,.0f} dynamics steps/s inside the NRD, update included "
+                      f"({t['num_envs']} envs, {t['wall_s'] / 60:.1f} min)", highlight=False)  # fmt: skip
 
 
 @handles_errors
