@@ -114,7 +114,13 @@ def report(
     from abstractor.data.reader import open_dataset
     from abstractor.dynamics.checkpoint import load_model
     from abstractor.dynamics.ensemble import Ensemble
-    from abstractor.dynamics.evaluate import dataset_episodes, evaluate_rollouts, one_step_errors
+    from abstractor.dynamics.evaluate import (
+        dataset_episodes,
+        evaluate_rollouts,
+        one_step_derived_rmse,
+        one_step_errors,
+        trajectory_plugin,
+    )
     from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
     from abstractor.errors import UsageError
     from abstractor.refine import calibration
@@ -151,12 +157,15 @@ def report(
             resolved, model, prep.projection, meta.normalization, episodes
         )
         traces = traces if traces is not None else run_traces
+        entry = trajectory_plugin(resolved)[0]
+        position = one_step_derived_rmse(resolved, model, prep.projection, meta.normalization, episodes)
         # An ensemble: Spearman of the members' disagreement against the real one-step error.
         rho = calibration(model, meta, dataset, episodes) if isinstance(model, Ensemble) else {}
         table = Table(title=f"evaluation of {path} on {label}")
         table.add_column("regime")
         table.add_column("episodes", justify="right")
         table.add_column("one-step loss", justify="right")
+        table.add_column(f"one-step {entry} RMSE", justify="right")
         for horizon in resolved.selection.horizons_s:
             table.add_column(f"err/dist @ {horizon:g} s", justify="right")
             table.add_column(f"traj RMSE @ {horizon:g} s", justify="right")
@@ -170,6 +179,7 @@ def report(
                 regime,
                 str(len(episodes[regime].ids)),
                 f"{one_step.get(regime, {}).get('loss', float('nan')):.4f}",
+                _length(position.get(regime, float("nan"))),
             ]
             for horizon in resolved.selection.horizons_s:
                 row += [
@@ -183,6 +193,7 @@ def report(
                 "spearman": rho.get(regime),
                 "episodes": len(episodes[regime].ids),
                 "one_step_loss": one_step.get(regime, {}).get("loss"),
+                "one_step_position_rmse": position.get(regime),
                 "err_per_distance": {str(h): v for h, v in rollouts.err_per_distance[regime].items()},
                 "traj_rmse": {str(h): v for h, v in rollouts.traj_rmse[regime].items()},
             }
@@ -197,3 +208,10 @@ def report(
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps({"checkpoint": str(path), "results": results}, indent=2))
         console.print(f"wrote {json_path}", highlight=False)
+
+
+def _length(metres: float) -> str:
+    """A length in mm below 10 cm, else in m."""
+    if metres != metres:
+        return "-"
+    return f"{1000 * metres:.2f} mm" if metres < 0.1 else f"{metres:.3f} m"

@@ -312,6 +312,61 @@ def one_step_errors(
     return out
 
 
+@torch.no_grad()
+def one_step_derived_rmse(
+    spec: AbstractionSpec,
+    model: DynamicsModel,
+    projection: Projection,
+    norm: Normalization,
+    episodes: Mapping[str, EvalEpisodes],
+) -> dict[str, float]:
+    """Level 1 in the trajectory output's units: the RMSE of its position one step ahead, teacher-forced.
+
+    For each sample t+1 of the held-out windows, the trajectory plugin (`trajectory_plugin`; the
+    arm's end-effector FK, a vehicle's pose) is started from its true output at t and stepped once with
+    the predicted next state, and once with the recorded one; the RMSE is over the Euclidean distance of
+    their positions (m), pooled over the regime's samples. The paper reports this for the arm (1.2 mm).
+
+    Returns:
+        regime -> RMSE (m); regimes without a window longer than the context are left out.
+    """
+    _, plugin, inputs, positions = trajectory_plugin(spec)
+    names = list(projection.state_names) + list(projection.action_names)
+    columns = [names.index(name) for name in inputs]
+    stats = norm.arrays()
+    mean, std = (torch.from_numpy(stats[k]).double() for k in ("delta_mean", "delta_std"))
+    window = model.context_length
+    out: dict[str, float] = {}
+    model.eval()
+    for regime, ep in episodes.items():
+        codes = projection.context_codes[regime]
+        squared: list[torch.Tensor] = []
+        for k in range(len(ep.ids)):
+            length = int(ep.length[k])
+            z, a = ep.z[k, :length].double(), ep.a[k, :length].double()
+            starts = list(range(0, length - window, window))
+            if not starts:
+                continue
+            now = torch.stack([z[s : s + window] for s in starts])  # (N, W, n_state)
+            tokens = torch.from_numpy(np.stack([make_tokens(z[s : s + window].numpy(), a[s : s + window].numpy(),
+                                                            codes, stats) for s in starts])).float()  # fmt: skip
+            pred = projection.integrate(now, now + model(tokens).double() * std + mean, spec.sample_dt)
+            after = torch.stack(
+                [torch.arange(s + 1, s + window + 1) for s in starts]
+            )  # (N, W): samples t + 1
+            truth_all = integrate(plugin, torch.cat([z, a], dim=-1)[None, :, columns], 0)[
+                0
+            ]  # (length, n_out)
+            channels = torch.cat([pred, a[after]], dim=-1)[..., columns].reshape(-1, len(columns))
+            plugin.reset(truth_all[after - 1].reshape(-1, truth_all.shape[-1]))
+            stepped = plugin.step(channels)[:, positions]
+            true = truth_all[after].reshape(-1, truth_all.shape[-1])[:, positions]
+            squared.append(((stepped - true) ** 2).sum(dim=-1))
+        if squared:
+            out[regime] = float(torch.cat(squared).mean().sqrt())
+    return out
+
+
 def residual_loss(
     pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, loss_fn: str, huber_delta: float
 ) -> torch.Tensor:
