@@ -165,7 +165,6 @@ def report(
         table.add_column("regime")
         table.add_column("episodes", justify="right")
         table.add_column("one-step loss", justify="right")
-        table.add_column(f"one-step {entry} RMSE", justify="right")
         for horizon in resolved.selection.horizons_s:
             table.add_column(f"err/dist @ {horizon:g} s", justify="right")
             table.add_column(f"traj RMSE @ {horizon:g} s", justify="right")
@@ -179,7 +178,6 @@ def report(
                 regime,
                 str(len(episodes[regime].ids)),
                 f"{one_step.get(regime, {}).get('loss', float('nan')):.4f}",
-                _length(position.get(regime, float("nan"))),
             ]
             for horizon in resolved.selection.horizons_s:
                 row += [
@@ -198,6 +196,9 @@ def report(
                 "traj_rmse": {str(h): v for h, v in rollouts.traj_rmse[regime].items()},
             }
         console.print(table)
+        if position:  # a line of its own: the table is as wide as 80 columns allow
+            console.print(f"one-step {entry} position RMSE (teacher-forced): "
+                          + ", ".join(f"{r} {_length(v)}" for r, v in position.items()), highlight=False)  # fmt: skip
         results[label] = rows
         if label == sources[0][0]:
             console.print(f"balanced score S = {rollouts.score:.4f}")
