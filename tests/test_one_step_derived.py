@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from typer.testing import CliRunner
 
+from abstractor.cli.main import app
 from abstractor.contracts.model import DynamicsModel
 from abstractor.dynamics.evaluate import one_step_derived_rmse
 from abstractor.dynamics.train import prepare, train_dir
@@ -66,16 +69,10 @@ def test_one_step_pose_rmse_by_hand(hmmwv_smoke_run: tuple[Path, str]) -> None:
 
 
 def test_evaluate_prints_and_writes_it(hmmwv_smoke_run: tuple[Path, str], tmp_path: Path) -> None:
-    from typer.testing import CliRunner
-
-    from abstractor.cli.main import app
-
     out = tmp_path / "eval.json"
     args = ["evaluate", str(SPEC), "-p", "smoke", "--runs-dir", str(hmmwv_smoke_run[0]), "--json", str(out)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "one-step pose position RMSE (teacher-forced): flat" in " ".join(result.output.split())
-    import json
-
     rows = json.loads(out.read_text())["results"]["the spec's evaluation episodes"]
     assert all(0 < row["one_step_position_rmse"] < 0.1 for row in rows.values())
