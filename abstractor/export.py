@@ -35,8 +35,10 @@ import torch
 from torch import nn
 
 from abstractor.contracts.model import DynamicsModel, StreamStep
+from abstractor.contracts.task import finite_or_none
 from abstractor.dynamics.projection import Normalization, Projection
 from abstractor.errors import UsageError
+from abstractor.runs import spec_hash
 from abstractor.spec import AbstractionSpec
 
 FORMAT = "abstractor-export/1"
@@ -256,7 +258,7 @@ def build(src: Sources) -> Built:
         "format": FORMAT,
         "spec": {
             "name": spec.name,
-            "hash": _spec_hash(spec),
+            "hash": spec_hash(spec),
             "file": src.file,
             "profile": src.profile,
             "overrides": src.overrides,
@@ -270,7 +272,7 @@ def build(src: Sources) -> Built:
         "integrals": [
             {"channel": state[i]["name"], "rate": state[j]["name"]} for i, j in projection.integrals
         ],
-        "state_bounds": {"low": _json_floats(step.low), "high": _json_floats(step.high)},
+        "state_bounds": {"low": finite_or_none(step.low), "high": finite_or_none(step.high)},
         "policy": {
             "file": POLICY_ONNX,
             "learner": spec.learner.plugin,
@@ -346,16 +348,6 @@ def batch_axis(step: StreamStep) -> int:
         i for i, (x, y) in enumerate(zip(step.cache_shape(2), step.cache_shape(3), strict=True)) if x != y
     )
     return axis
-
-
-def _spec_hash(spec: AbstractionSpec) -> str:
-    from abstractor.runs import spec_hash
-
-    return spec_hash(spec)
-
-
-def _json_floats(values: torch.Tensor) -> list[float | None]:
-    return [float(v) if np.isfinite(v) else None for v in values.tolist()]
 
 
 def record_golden(built: Built) -> dict[str, np.ndarray]:
@@ -729,7 +721,7 @@ def _against_spec(manifest: dict[str, Any], folder: Path, runs_dir: str | Path |
             Row("manifest fields vs the spec", None, None, True, f"skipped: the spec file {file} is not here")
         ]
     spec = load_spec(Path(file), info.get("profile"), list(info.get("overrides") or []))
-    if _spec_hash(spec) != info.get("hash"):
+    if spec_hash(spec) != info.get("hash"):
         return [
             Row("manifest fields vs the spec", None, None, True, f"skipped: {file} changed since the export")
         ]
