@@ -438,6 +438,7 @@ API_MODULES = (
     "abstractor.contracts.backend",
     "abstractor.contracts.excitation",
     "abstractor.contracts.derived",
+    "abstractor.contracts.kinematics",
     "abstractor.contracts.model",
     "abstractor.contracts.env",
     "abstractor.contracts.task",

@@ -18,10 +18,10 @@ import mujoco
 import numpy as np
 import torch
 
-from plugins.derived.arm_fk import arm_kinematics
 from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
 from plugins.tracked import arm
 from plugins.tracked.backend import COMMANDS, TrackedBackend, TrackedParams, TrackedRegime
+from plugins.tracked.kinematics import arm_kinematics
 
 
 def best_of(repeats: int, call: Callable[[], object]) -> float:
@@ -73,7 +73,7 @@ def tracked_steps(seconds: float, sample_dt: float = 0.02) -> None:
               f"(bare mj_step: {steps / physics:8.0f}; backend/bare time {elapsed / physics:.2f})")  # fmt: skip
 
 
-def arm_fk(envs: int, repeats: int) -> None:
+def arm_kinematics_call(envs: int, repeats: int) -> None:
     """One batched FK call at `envs` configurations, float64 and float32."""
     q = torch.tensor(np.random.default_rng(1).uniform(arm.LOWER, arm.UPPER, (envs, len(arm.JOINTS))))
     kinematics = arm_kinematics()
@@ -81,7 +81,7 @@ def arm_fk(envs: int, repeats: int) -> None:
         dtype: best_of(repeats, lambda b=q.to(dtype): kinematics(b))
         for dtype in (torch.float64, torch.float32)
     }
-    print(f"arm_fk at {envs} envs: float64 {times[torch.float64] * 1e3:.2f} ms, float32 "
+    print(f"arm kinematics at {envs} envs: float64 {times[torch.float64] * 1e3:.2f} ms, float32 "
           f"{times[torch.float32] * 1e3:.2f} ms (float32/float64 {times[torch.float32] / times[torch.float64]:.2f})")  # fmt: skip
 
 
@@ -104,7 +104,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed calls per figure (the best is shown)")
     args = parser.parse_args()
     tracked_steps(args.seconds)
-    arm_fk(args.envs, args.repeats)
+    arm_kinematics_call(args.envs, args.repeats)
     fk_shield(args.envs, args.repeats)
 
 

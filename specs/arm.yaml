@@ -28,7 +28,11 @@ action:
   - {name: wrist_pitch_cmd, signal: arm.q_cmd.wrist_pitch}
 derived:
   ee:
-    plugin: arm_fk
+    plugin: pinocchio_fk
+    params:
+      model: package://plugins.tracked/assets/tracked_arm.xml
+      # The tool centre point, between the fingertips, in the end effector's body frame.
+      points: {tool: {frame: end_effector, offset: [0.18, 0.0, 0.0]}}
     inputs:
       shoulder_yaw: shoulder_yaw
       shoulder_pitch: shoulder_pitch

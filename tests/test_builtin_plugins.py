@@ -11,6 +11,7 @@ from abstractor.cli.main import app
 from abstractor.testing import contract_for
 from plugins.tracked.arm import LOWER, UPPER
 from plugins.tracked.backend import COMMANDS as TRACKED_COMMANDS
+from plugins.tracked.kinematics import MODEL
 from tests.conftest import ROOT
 from tests.plugins.test_vehicle_maneuvers import DRIVER
 
@@ -45,6 +46,9 @@ CONTRACT_SETTINGS: dict[str, dict[str, Any]] = {
     "planar_goal_reach": in_spec("tracked_vehicle.yaml", "task.params.reference_s=1.0"),
     "arm_reach": in_spec("arm.yaml"),
     "fk_box_clearance": {"low": tuple(LOWER), "high": tuple(UPPER)},
+    "pinocchio_fk": {
+        "params": {"model": MODEL, "points": {"tool": {"frame": "end_effector", "offset": [0.18, 0, 0]}}}
+    },
     "rsl_rl.ppo": {**in_spec("arm.yaml"), "train_params": TINY_PPO},
 }
 

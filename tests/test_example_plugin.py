@@ -78,7 +78,7 @@ def test_plugins_listed_with_their_distribution(venv: tuple[Path, Path]) -> None
     listed = _run(python, "-m", "abstractor", "plugins", "list")
     assert listed.returncode == 0, listed.stderr
     for kind, name in (("backend", "reacher.mujoco"), ("excitation", "reacher_torques"),
-                       ("derived", "reacher_fk"), ("task", "reacher_reach")):  # fmt: skip
+                       ("task", "reacher_reach")):  # fmt: skip
         row = next(line for line in listed.stdout.splitlines() if f" {name} " in line)
         assert kind in row and "abstractor-reacher 0.1.0" in row, row
     # The distribution's module comes from the fresh environment, abstractor from this one.

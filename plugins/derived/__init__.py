@@ -1,3 +1,3 @@
 """Built-in derived-output plugins (importing this registers them)."""
 
-from plugins.derived import arm_fk, planar_pose, se3_pose  # noqa: F401
+from plugins.derived import pinocchio_fk, planar_pose, se3_pose  # noqa: F401

@@ -1,6 +1,6 @@
 """The `fk_box_clearance` shield: the NRD paper's FK box-SDF clearance check of the tracked vehicle's arm.
 
-Forward kinematics (`plugins.derived.arm_fk.ArmKinematics`) places the 7 collision links of
+Forward kinematics (`plugins.tracked.kinematics.ArmKinematics`) places the 7 collision links of
 `plugins.tracked.arm.LINKS`, each an axis-aligned box in its link frame. Each box is sampled at its 8
 corners, its centre and along its edges: an edge of length ℓ gets ⌈ℓ / edge_spacing⌉ − 1 evenly spaced
 interior samples, so neighbouring samples along any edge are at most `edge_spacing` (default 0.1 m)
@@ -65,8 +65,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from abstractor import registry as reg
 from abstractor.contracts.shield import Shield
-from plugins.derived.arm_fk import LINK_NAMES, ArmKinematics, arm_kinematics
 from plugins.tracked.arm import JOINTS, LINKS, LOWER, UPPER, adjacent_pairs
+from plugins.tracked.kinematics import LINK_NAMES, ArmKinematics, arm_kinematics
 from plugins.tracked.m113 import ground_z_in_arm_base, hull_in_arm_base
 
 MOUNTED_LINKS = ("shoulder",)

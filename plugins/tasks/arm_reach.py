@@ -5,7 +5,7 @@ raw (4,), and Δq = tanh(raw)·`max_delta` is added to the setpoint, which is cl
 limits shrunk by `setpoint_margin`. With a shield attached (`uses_shield`), the shield checks the
 joint-space path from the current setpoint to the proposal and, where it fails, holds the setpoint;
 each such rejection is penalized. The tool position is the derived entry `fk` (x, y, z, e.g.
-`arm_fk`), in the arm-base frame.
+`pinocchio_fk`), in the arm-base frame.
 
 Observation (float32, 26-D for a 4-joint arm, in this order)::
 
@@ -37,7 +37,7 @@ ends it) and, optionally, with a shield, when κ(q) < 0 (`terminate_on_collision
 touched nothing); it truncates after `max_steps`.
 
 Goals. A goal is a configuration drawn uniformly within the joint limits shrunk by `goal_margin`,
-mapped by the arm's forward kinematics (`plugins.derived.arm_fk.arm_kinematics`). It is kept when
+mapped by the arm's forward kinematics (`plugins.tracked.kinematics.arm_kinematics`). It is kept when
 its tool point lies at least `goal_min_distance` from the start's and, with a shield attached, its
 clearance κ exceeds `goal_clearance`; otherwise it is drawn again. Training resets draw from one
 `torch.Generator` seeded by `seed`. With `evaluation: true` env i always starts from segment
@@ -82,8 +82,8 @@ from abstractor.contracts.task import (
     unknown_names,
 )
 from abstractor.errors import UsageError
-from plugins.derived.arm_fk import arm_kinematics
 from plugins.tracked.arm import JOINTS, LOWER, UPPER
+from plugins.tracked.kinematics import arm_kinematics
 
 POSITION_OUTPUTS = ("x", "y", "z")
 CANDIDATES = 32

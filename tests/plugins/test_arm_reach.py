@@ -2,7 +2,7 @@
 and for a few steps on the real reach-mode simulator.
 
 The lag provider moves each joint a fraction `alpha` of the way to its setpoint per model step
-(q̇ the finite difference) and places the tool by `arm_fk`; the synthetic segments are recorded with
+(q̇ the finite difference) and places the tool by `pinocchio_fk`; the synthetic segments are recorded with
 the same model, so a warm start is exactly the segment's state at sample history − 1.
 """
 
@@ -27,10 +27,11 @@ from abstractor.env.task_env import TaskEnv
 from abstractor.env.transfer import run_battery
 from abstractor.errors import UsageError
 from abstractor.spec import load_spec
-from plugins.derived.arm_fk import ArmFk, ArmFkParams, arm_kinematics
+from plugins.derived.pinocchio_fk import PinocchioFk, PinocchioFkParams
 from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
 from plugins.tasks.arm_reach import ArmReach, ArmReachParams
-from plugins.tracked.arm import HOME, JOINTS, LOWER, UPPER
+from plugins.tracked.arm import HOME, JOINTS, LOWER, TOOL_LINK, TOOL_POS, UPPER
+from plugins.tracked.kinematics import MODEL, arm_kinematics
 from tests.conftest import ROOT
 from tests.plugins.test_fk_shield import ONTO_THE_HULL
 
@@ -45,8 +46,9 @@ SETPOINT_LOW = torch.tensor(LOWER, dtype=torch.float32) + 0.15
 SETPOINT_HIGH = torch.tensor(UPPER, dtype=torch.float32) - 0.15
 
 
-def fk() -> ArmFk:
-    return ArmFk(ArmFkParams(), DT)
+def fk() -> PinocchioFk:
+    points = {"tool": {"frame": TOOL_LINK, "offset": list(TOOL_POS)}}
+    return PinocchioFk(PinocchioFkParams.model_validate({"model": MODEL, "points": points}, strict=False), DT)
 
 
 def lag_step(q: torch.Tensor, command: torch.Tensor, alpha: float) -> torch.Tensor:

@@ -15,7 +15,6 @@ import torch
 
 import plugins.shields  # noqa: F401  (registers `fk_box_clearance`)
 from abstractor import registry as reg
-from plugins.derived.arm_fk import LINK_NAMES
 from plugins.shields.fk_clearance import (
     DISTAL_LINKS,
     MOUNTED_LINKS,
@@ -28,6 +27,7 @@ from plugins.shields.fk_clearance import (
 )
 from plugins.tracked import mjcf
 from plugins.tracked.arm import HOME, JOINTS, LINKS, LOWER, UPPER, adjacent_pairs, arm_only_xml
+from plugins.tracked.kinematics import LINK_NAMES
 from plugins.tracked.m113 import HULL_MAX, HULL_MIN, M113, MOUNT, ground_z_in_arm_base, hull_in_arm_base
 
 MARGIN = 0.03

@@ -47,12 +47,16 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from abstractor import registry as reg
 from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
+from abstractor.contracts.kinematics import tree_from_file
 from abstractor.contracts.task import Battery, Task, TaskParams
 from abstractor.errors import UsageError
-from abstractor_reacher.kinematics import reacher_kinematics
-from abstractor_reacher.model import JOINTS, LINK0, LINK1
+from abstractor_reacher.model import JOINTS, LINK0, LINK1, TIP_BODY
+
+MODEL = "python://abstractor_reacher.model:reacher_xml"
+"""The backend's edited MJCF as a `pinocchio_fk` model reference (the spec's `tip` entry reads it too)."""
 
 OUTPUTS = ("x", "y")
+"""The `fk` entry's outputs the task reads: the fingertip in the plane of motion."""
 CANDIDATES = 16
 """Goal candidates drawn per env and round of the rejection sampler."""
 MAX_ROUNDS = 100
@@ -176,7 +180,7 @@ class ReacherReach(Task):
         self.n_actions = self.n_joints
         self.n_obs = 4 * self.n_joints + 6
         self.action_repeat, self.max_steps = p.action_repeat, p.max_steps
-        self.kinematics = reacher_kinematics()
+        self.kinematics = tree_from_file(MODEL, [TIP_BODY], joints=JOINTS)
         self.q_columns = [layout.s(name) for name in p.q]
         self.qd_columns = [layout.s(name) for name in p.qd]
         self.ctrl_columns = [layout.a(name) for name in p.ctrl]
@@ -215,7 +219,7 @@ class ReacherReach(Task):
         self.commands = [c for c in commands if c is not None] if all(c is not None for c in commands) else []
         start_q = self.ref_z[:, h - 1][:, self.q_columns].float().cpu()
         #: The fingertip at each segment's start state, by FK (m). Shape: (S, 2).
-        self.start_tip = self.kinematics.tip(start_q)[:, :2].to(dev)
+        self.start_tip = self.kinematics(start_q.double()).translation[:, 0, :2].float().to(dev)
 
     # ------------------------------------------------------------------------------------ goals
 

@@ -22,7 +22,11 @@ action:
   - {name: joint1_ctrl, signal: reacher.ctrl.joint1}
 derived:
   tip:
-    plugin: reacher_fk
+    # Pinocchio reads the backend's own generated MJCF; the fingertip is the origin of its body.
+    plugin: pinocchio_fk
+    params:
+      model: python://abstractor_reacher.model:reacher_xml
+      points: {tip: {frame: fingertip}}
     inputs: {joint0: joint0, joint1: joint1}
 collection:
   excitation:

@@ -37,7 +37,13 @@ class TestReacherTorquesDoublets(TestReacherTorques):
 
 
 class TestReacherFk(DerivedContract):
-    plugin_name = "reacher_fk"
+    """The built-in `pinocchio_fk` on the reacher's generated MJCF."""
+
+    plugin_name = "pinocchio_fk"
+    params: ClassVar = {
+        "model": "python://abstractor_reacher.model:reacher_xml",
+        "points": {"tip": {"frame": "fingertip"}},
+    }
 
 
 class TestReacherReach(TaskContract):

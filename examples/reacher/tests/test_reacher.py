@@ -15,9 +15,8 @@ import pytest
 import torch
 from abstractor_reacher.backend import CATALOG, COMMANDS, ReacherBackend, ReacherParams
 from abstractor_reacher.excitation import ReacherTorques, ReacherTorquesParams
-from abstractor_reacher.kinematics import pinocchio_tip, reacher_kinematics
 from abstractor_reacher.model import GEAR, JOINT1_LIMIT, LINK0, LINK1, gymnasium_xml, reacher_xml
-from abstractor_reacher.task import ReacherReach
+from abstractor_reacher.task import MODEL, ReacherReach
 
 from abstractor import registry as reg
 from abstractor.dynamics.projection import Projection
@@ -66,27 +65,34 @@ def test_model_comes_from_gymnasium_and_is_edited() -> None:
     np.testing.assert_allclose(model.actuator_gear[:, 0], GEAR)
 
 
-def test_fk_matches_mujoco_and_pinocchio() -> None:
+def fk_plugin() -> Any:
+    """The spec's `tip` entry: the built-in `pinocchio_fk` on the backend's generated MJCF."""
+    info = reg.derived.get("pinocchio_fk")
+    return info.obj(
+        info.params.model_validate({"model": MODEL, "points": {"tip": {"frame": "fingertip"}}}), 0.02
+    )
+
+
+def test_fk_matches_mujoco() -> None:
     rng = np.random.default_rng(0)
     commands = rng.uniform(-0.3, 0.3, (100, 2))
     rows = simulate(5, commands)
     q = rows[:, [column("reacher.q.joint0"), column("reacher.q.joint1")]]
     tip = rows[:, [column("reacher.tip.x"), column("reacher.tip.y")]]
+    plugin = fk_plugin()
+    assert plugin.inputs() == ("joint0", "joint1") and plugin.outputs() == ("x", "y", "z")
     for dtype, atol in ((torch.float64, 1e-12), (torch.float32, 1e-6)):
-        fk = reacher_kinematics().tip(torch.as_tensor(q, dtype=dtype))
+        fk = plugin.step(torch.as_tensor(q, dtype=dtype))
         np.testing.assert_allclose(fk[:, :2].double().numpy(), tip, atol=atol)
         np.testing.assert_allclose(fk[:, 2].double().numpy(), 0.01, atol=atol)  # the plane of motion
-    np.testing.assert_allclose(pinocchio_tip(q)[:, :2], tip, atol=1e-12)
     radius = np.linalg.norm(tip, axis=1)
     assert (radius <= LINK0 + LINK1 + 1e-9).all()
 
 
-def test_fk_plugin_is_planar_tip() -> None:
-    info = reg.derived.get("reacher_fk")
-    plugin = info.obj(info.params(), 0.02)
+def test_fk_of_known_configurations() -> None:
     z = torch.tensor([[0.0, 0.0], [math.pi / 2, 0.0], [0.0, math.pi / 2]], dtype=torch.float64)
     expected = torch.tensor([[LINK0 + LINK1, 0.0], [0.0, LINK0 + LINK1], [LINK0, LINK1]], dtype=torch.float64)
-    torch.testing.assert_close(plugin.step(z), expected)
+    torch.testing.assert_close(fk_plugin().step(z)[:, :2], expected)
 
 
 # ---------------------------------------------------------------------------------------- backend
@@ -308,8 +314,7 @@ def test_evaluation_goals_are_deterministic(
 def test_entry_point_declared_and_loaded() -> None:
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
     assert pyproject["project"]["entry-points"]["abstractor.plugins"] == {"reacher": "abstractor_reacher"}
-    names = {"backend": "reacher.mujoco", "excitation": "reacher_torques", "derived": "reacher_fk",
-             "task": "reacher_reach"}  # fmt: skip
+    names = {"backend": "reacher.mujoco", "excitation": "reacher_torques", "task": "reacher_reach"}
     for kind, name in names.items():
         assert name in reg.registry(kind)
     try:
