@@ -21,7 +21,7 @@ import torch
 from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
 from plugins.tracked import arm
 from plugins.tracked.backend import COMMANDS, TrackedBackend, TrackedParams, TrackedRegime
-from plugins.tracked.kinematics import arm_kinematics
+from plugins.tracked.kinematics import arm_kinematics, shield_params
 
 
 def best_of(repeats: int, call: Callable[[], object]) -> float:
@@ -87,7 +87,7 @@ def arm_kinematics_call(envs: int, repeats: int) -> None:
 
 def fk_shield(envs: int, repeats: int) -> None:
     """The shield's clearance and filter at `envs` configurations, float64 and float32."""
-    guard = FkBoxClearance(FkBoxClearanceParams())
+    guard = FkBoxClearance(FkBoxClearanceParams.model_validate(shield_params()))
     q = torch.tensor(np.random.default_rng(7).uniform(arm.LOWER, arm.UPPER, (envs, len(arm.JOINTS))))
     for dtype in (torch.float64, torch.float32):
         batch = q.to(dtype)

@@ -68,6 +68,14 @@ selection:
 task:
   plugin: arm_reach
   params:
+    q: [shoulder_yaw, shoulder_pitch, elbow_pitch, wrist_pitch]
+    qd: [shoulder_yaw_rate, shoulder_pitch_rate, elbow_pitch_rate, wrist_pitch_rate]
+    setpoint: [shoulder_yaw_cmd, shoulder_pitch_cmd, elbow_pitch_cmd, wrist_pitch_cmd]
+    # Goals are drawn as configurations within the model's joint limits and placed by its FK.
+    model: package://plugins.tracked/assets/tracked_arm.xml
+    tool_frame: end_effector
+    tool_offset: [0.18, 0.0, 0.0]
+    max_delta: [0.05, 0.04, 0.04, 0.04]
     reference_s: 0.2
     history: 1
     action_repeat: 1
@@ -78,8 +86,18 @@ task:
     bonus_radius: 0.035
 shield:
   plugin: fk_box_clearance
-  # The paper holds the setpoint, which leaves an arm stalled against the hull; project slides along it.
-  params: {fallback: project}
+  params:
+    model: package://plugins.tracked/assets/tracked_arm.xml
+    # The shoulder stands on the roof; the biceps, 0.35 m above it, gets the thin pad so the tool
+    # can still reach the ground in front of the hull.
+    mounted_links: [shoulder]
+    proximal_links: [biceps]
+    # The M113 hull and the ground at the design ride height, in the arm-base frame (m).
+    vehicle_box_min: [-4.22, -0.85, -1.38]
+    vehicle_box_max: [0.164, 0.85, 0.0]
+    ground_z: -1.83
+    # The paper holds the setpoint, which leaves an arm stalled against the hull; project slides along it.
+    fallback: project
 learner:
   plugin: rsl_rl.ppo
   # CPU-sized: 256 envs, 500 iterations, the learner's default [512, 256, 128] networks (the paper's 4096,

@@ -11,7 +11,7 @@ from abstractor.cli.main import app
 from abstractor.testing import contract_for
 from plugins.tracked.arm import LOWER, UPPER
 from plugins.tracked.backend import COMMANDS as TRACKED_COMMANDS
-from plugins.tracked.kinematics import MODEL
+from plugins.tracked.kinematics import MODEL, shield_params, task_params
 from tests.conftest import ROOT
 from tests.plugins.test_vehicle_maneuvers import DRIVER
 
@@ -44,8 +44,8 @@ CONTRACT_SETTINGS: dict[str, dict[str, Any]] = {
     "arm_targets": {"commands": TRACKED_COMMANDS},
     "trajectory_tracking": in_spec("hmmwv.yaml"),
     "planar_goal_reach": in_spec("tracked_vehicle.yaml", "task.params.reference_s=1.0"),
-    "arm_reach": in_spec("arm.yaml"),
-    "fk_box_clearance": {"low": tuple(LOWER), "high": tuple(UPPER)},
+    "arm_reach": {**in_spec("arm.yaml"), "params": task_params()},
+    "fk_box_clearance": {"params": shield_params(), "low": tuple(LOWER), "high": tuple(UPPER)},
     "pinocchio_fk": {
         "params": {"model": MODEL, "points": {"tool": {"frame": "end_effector", "offset": [0.18, 0, 0]}}}
     },

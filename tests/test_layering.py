@@ -29,3 +29,19 @@ def test_no_plugin_imports_the_env_or_report_layer() -> None:
         for path in files
     }
     assert {path: modules for path, modules in offenders.items() if modules} == {}
+
+
+ROBOT_PACKAGES = ("plugins.tracked", "plugins.vehicle")
+GENERIC = ("tasks", "shields", "derived", "models", "learners")
+
+
+def test_no_generic_plugin_imports_a_robot_package() -> None:
+    """Tasks, shields, derived outputs, models and learners take their robot from the spec (a model file,
+    channel names, params), never from a robot's package."""
+    files = sorted(path for folder in GENERIC for path in (ROOT / "plugins" / folder).rglob("*.py"))
+    assert len(files) >= 10
+    offenders = {
+        str(path.relative_to(ROOT)): sorted(m for m in imported_modules(path) if m.startswith(ROBOT_PACKAGES))
+        for path in files
+    }
+    assert {path: modules for path, modules in offenders.items() if modules} == {}

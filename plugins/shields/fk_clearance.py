@@ -1,7 +1,9 @@
-"""The `fk_box_clearance` shield: the NRD paper's FK box-SDF clearance check of the tracked vehicle's arm.
+"""The `fk_box_clearance` shield: the NRD paper's FK box-SDF clearance check of an arm on a vehicle.
 
-Forward kinematics (`plugins.tracked.kinematics.ArmKinematics`) places the 7 collision links of
-`plugins.tracked.arm.LINKS`, each an axis-aligned box in its link frame. Each box is sampled at its 8
+The arm comes from its MJCF (`model`, read by MuJoCo's compiler for the geometry and by Pinocchio for
+the kinematics): its joints and their limits, and its links, the bodies carrying a box geom, each
+box axis-aligned in its body frame. Forward kinematics (`abstractor.contracts.kinematics`) places the
+links; the vehicle's axis-aligned box and the ground height come from params. Each box is sampled at its 8
 corners, its centre and along its edges: an edge of length ℓ gets ⌈ℓ / edge_spacing⌉ − 1 evenly spaced
 interior samples, so neighbouring samples along any edge are at most `edge_spacing` (default 0.1 m)
 apart (191 points in all with the defaults; the paper samples corners and centres only). With the box
@@ -13,25 +15,26 @@ signed distance
 
     κ = min(κ_ground, κ_vehicle, κ_self),
     κ_ground  = min over all points of z − z_ground,
-    κ_vehicle = min(min over the distal links' points (elbow, wrist, end effector, fingers) of d to the
-                vehicle's axis-aligned box padded by `vehicle_pad`,
-                min over the biceps' points of d to the vehicle box padded by
+    κ_vehicle = min(min over the distal links' points (all but `mounted_links` and `proximal_links`)
+                of d to the vehicle's axis-aligned box padded by `vehicle_pad`,
+                min over the `proximal_links`' points of d to the vehicle box padded by
                 p_b = max(edge_spacing / 2 − margin, 0)),
     κ_self    = min over ordered non-adjacent link pairs (i, j) of d of link i's points in link j's box,
                 expressed in link j's frame (both orders of every pair).
 
-All of it is in the arm-base frame; the default vehicle box and ground are the hull
-(`plugins.tracked.m113.HULL_MIN`/`HULL_MAX`) and the flat ground at the design ride height, both seen
-from the arm mount (`m113.hull_in_arm_base`, `m113.ground_z_in_arm_base`: about 1.83 m below the arm
-base). `filter` holds the current setpoint when any of `checks` configurations on the straight
+A link and its parent body, and bodies welded together (no joint between them), are never checked
+against each other. All of it is in the model's root frame; for the tracked vehicle's arm
+(`specs/arm.yaml`) that is the arm base, the vehicle box is the hull and the ground the flat ground at
+the design ride height, both seen from the arm mount (`plugins.tracked.m113.hull_in_arm_base`,
+`ground_z_in_arm_base`: about 1.83 m below the arm base). `filter` holds the current setpoint when any of `checks` configurations on the straight
 joint-space path to the (clipped) proposal has κ below `margin`; with `fallback: slide` it takes instead
 the longest clear partial step that moves all joints but one, or a single joint, and with `fallback:
 project` the clear candidate that goes farthest along the proposal among those, shortened steps and the
 step projected onto the obstacle's tangent (still flagged rejected).
 
-Why these choices (checked against MuJoCo's contacts in tests/plugins/test_fk_shield.py):
+Why these choices for the tracked arm (checked against MuJoCo's contacts in tests/plugins/test_fk_shield.py):
 
-- Only the shoulder is not checked against the vehicle: it stands on the roof, inside the vehicle box
+- Only the shoulder (`mounted_links`) is not checked against the vehicle: it stands on the roof, inside the vehicle box
   by construction. The biceps starts 0.35 m above the roof (0.29 m with its box), above the padded box
   too, but padding it by the paper's 0.2 m would keep it 0.29 m clear of the hull's front edge and the
   tool could no longer reach down to the ground in front of the vehicle; it gets the thin pad p_b.
@@ -55,26 +58,20 @@ Why these choices (checked against MuJoCo's contacts in tests/plugins/test_fk_sh
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
-from typing import Literal
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from abstractor import registry as reg
+from abstractor.contracts.kinematics import KinematicTree, load_model, resolve_model_path
 from abstractor.contracts.shield import Shield
-from plugins.tracked.arm import JOINTS, LINKS, LOWER, UPPER, adjacent_pairs
-from plugins.tracked.kinematics import LINK_NAMES, ArmKinematics, arm_kinematics
-from plugins.tracked.m113 import ground_z_in_arm_base, hull_in_arm_base
-
-MOUNTED_LINKS = ("shoulder",)
-"""Links standing on the vehicle at the mount: never checked against the vehicle box."""
-PROXIMAL_LINKS = ("biceps",)
-"""Links checked against the vehicle box padded by `FkBoxClearance.proximal_pad` only."""
-DISTAL_LINKS = ("elbow", "wrist", "end_effector", "finger_left", "finger_right")
-"""Links checked against the vehicle box padded by `vehicle_pad` (the paper's check)."""
+from abstractor.errors import UsageError
 
 
 def box_sdf(points: torch.Tensor, center: torch.Tensor, half: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -160,6 +157,102 @@ def box_samples(center: np.ndarray, half: np.ndarray, spacing: float) -> np.ndar
     return center + np.concatenate(unit) * half
 
 
+@dataclass(frozen=True)
+class ArmGeometry:
+    """What the shield reads from an arm's MJCF (via MuJoCo's compiler).
+
+    Attributes:
+        joints: The hinge and slide joints, in the model's order.
+        lower: Their lower limits (rad or m). Shape: (n,).
+        upper: Their upper limits. Shape: (n,).
+        links: The bodies carrying a box geom, in the model's order.
+        box_center: Each link's box centre in its body frame (m). Shape: (links, 3).
+        box_half: Each link's box half-extents (m). Shape: (links, 3).
+        adjacent: Link pairs never checked against each other: a body and its parent, and any two
+            bodies welded together (no joint between them).
+    """
+
+    joints: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    links: tuple[str, ...]
+    box_center: np.ndarray
+    box_half: np.ndarray
+    adjacent: frozenset[frozenset[str]]
+
+
+@functools.cache
+def arm_geometry(model: str) -> ArmGeometry:
+    """Read an arm's joints, link boxes and adjacency from its MJCF.
+
+    Raises:
+        UsageError: a link with several box geoms or a rotated one, a joint that is neither a limited
+            hinge nor a limited slide, or no box geom at all.
+    """
+    import mujoco
+
+    path = resolve_model_path(model)
+    m = mujoco.MjModel.from_xml_path(str(path))
+
+    def name(kind: Any, index: int) -> str:
+        return str(mujoco.mj_id2name(m, kind, index))
+
+    joints, lower, upper = [], [], []
+    for j in range(m.njnt):
+        if (
+            int(m.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+            or not m.jnt_limited[j]
+        ):
+            raise UsageError(
+                f"fk_box_clearance: joint '{name(mujoco.mjtObj.mjOBJ_JOINT, j)}' of {model} is not a limited hinge or slide"
+            )
+        joints.append(name(mujoco.mjtObj.mjOBJ_JOINT, j))
+        lower.append(float(m.jnt_range[j, 0]))
+        upper.append(float(m.jnt_range[j, 1]))
+    boxes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for g in range(m.ngeom):
+        if int(m.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_BOX):
+            continue
+        body = int(m.geom_bodyid[g])
+        label = name(mujoco.mjtObj.mjOBJ_BODY, body)
+        if body in boxes:
+            raise UsageError(f"fk_box_clearance: body '{label}' of {model} has more than one box geom")
+        if not np.allclose(m.geom_quat[g], (1, 0, 0, 0), atol=1e-12):
+            raise UsageError(
+                f"fk_box_clearance: the box of body '{label}' is rotated in its frame; boxes must be axis-aligned"
+            )
+        boxes[body] = (np.array(m.geom_pos[g], dtype=float), np.array(m.geom_size[g], dtype=float))
+    if not boxes:
+        raise UsageError(f"fk_box_clearance: {model} has no box geoms to check")
+    order = sorted(boxes)
+    links = tuple(name(mujoco.mjtObj.mjOBJ_BODY, b) for b in order)
+    group = {b: b for b in range(m.nbody)}  # the body each one is welded to, up the tree
+    for b in range(1, m.nbody):
+        if m.body_jntnum[b] == 0 and int(m.body_parentid[b]) in boxes:
+            group[b] = group[int(m.body_parentid[b])]
+    adjacent = {
+        frozenset(
+            (name(mujoco.mjtObj.mjOBJ_BODY, b), name(mujoco.mjtObj.mjOBJ_BODY, int(m.body_parentid[b])))
+        )
+        for b in order
+    }
+    adjacent |= {
+        frozenset((name(mujoco.mjtObj.mjOBJ_BODY, a), name(mujoco.mjtObj.mjOBJ_BODY, b)))
+        for a in order
+        for b in order
+        if a != b and group[a] == group[b]
+    }
+    return ArmGeometry(
+        joints=tuple(joints),
+        lower=np.array(lower),
+        upper=np.array(upper),
+        links=links,
+        box_center=np.stack([boxes[b][0] for b in order]),
+        box_half=np.stack([boxes[b][1] for b in order]),
+        adjacent=frozenset(adjacent),
+    )
+
+
 def _vector(values: list[float], what: str) -> list[float]:
     if len(values) != 3:
         raise ValueError(f"{what} must have 3 entries (x, y, z), got {len(values)}")
@@ -167,27 +260,36 @@ def _vector(values: list[float], what: str) -> list[float]:
 
 
 class FkBoxClearanceParams(BaseModel):
-    """Params of `fk_box_clearance` (defaults: the tracked vehicle, in its arm-base frame)."""
+    """Params of `fk_box_clearance`: the arm's model, its obstacle box and ground, in the model's root frame."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
+    model: str = Field(
+        description="The arm's MJCF (package://, python://module:function or a path, as `pinocchio_fk` reads "
+        "it): its joints, in order, are the setpoint's, their limits the clip; every body with a box geom "
+        "(axis-aligned in the body frame) is a checked link."
+    )
+    mounted_links: list[str] = Field(
+        default_factory=list,
+        description="Links standing on the vehicle: never checked against the vehicle box.",
+    )
+    proximal_links: list[str] = Field(
+        default_factory=list,
+        description="Links checked against the vehicle box padded by max(edge_spacing / 2 − margin, 0) only; "
+        "every other link gets `vehicle_pad` (the paper's check).",
+    )
     vehicle_box_min: list[float] = Field(
-        default_factory=lambda: list(hull_in_arm_base()[0]),
-        description="Lower corner (x, y, z) of the vehicle's axis-aligned box in the arm-base frame (m).",
+        description="Lower corner (x, y, z) of the vehicle's axis-aligned box in the model's root frame (m).",
     )
     vehicle_box_max: list[float] = Field(
-        default_factory=lambda: list(hull_in_arm_base()[1]),
-        description="Upper corner (x, y, z) of the vehicle's axis-aligned box in the arm-base frame (m).",
+        description="Upper corner (x, y, z) of the vehicle's axis-aligned box in the model's root frame (m).",
     )
     vehicle_pad: float = Field(
         default=0.2,
         ge=0,
         description="Padding added to every side of the vehicle box for the distal links (m).",
     )
-    ground_z: float = Field(
-        default_factory=ground_z_in_arm_base,
-        description="Height of the ground plane in the arm-base frame (m).",
-    )
+    ground_z: float = Field(description="Height of the ground plane in the model's root frame (m).")
     margin: float = Field(
         default=0.03, ge=0, description="`filter` rejects configurations whose clearance is below this (m)."
     )
@@ -217,6 +319,12 @@ class FkBoxClearanceParams(BaseModel):
     def _three(cls, values: list[float]) -> list[float]:
         return _vector(values, "a vehicle box corner")
 
+    @field_validator("model")
+    @classmethod
+    def _exists(cls, value: str) -> str:
+        resolve_model_path(value)
+        return value
+
     @model_validator(mode="after")
     def _ordered(self) -> FkBoxClearanceParams:
         if any(lo >= hi for lo, hi in zip(self.vehicle_box_min, self.vehicle_box_max, strict=True)):
@@ -230,46 +338,55 @@ class FkBoxClearanceParams(BaseModel):
 class FkBoxClearance(Shield):
     """Arm safety shield: FK box-SDF clearance to the ground, the vehicle box and the arm's own links.
 
-    Setpoints are the arm's joint angles in `plugins.tracked.arm.JOINTS` order (rad), shape (batch, 4).
+    Setpoints are the arm's joint angles in the model's joint order (rad), shape (batch, n joints).
     `clearance` is the raw κ (m, negative: in collision); `filter` clips proposals to the joint limits
     and holds the current setpoint where any configuration on the way has κ < `margin`.
 
     Attributes:
         samples: Every link's sample points in its own frame, link after link. Shape: (points, 3).
-        point_link: Index into `LINKS` of each sample's link. Shape: (points,).
+        links: The checked links (the model's bodies with a box geom), in the model's order.
+        point_link: Index into `links` of each sample's link. Shape: (points,).
         pairs: The (link, box) name pairs of κ_self, both orders of every non-adjacent pair.
-        proximal_pad: The padding of the vehicle box for `PROXIMAL_LINKS`, max(edge_spacing/2 − margin, 0).
+        proximal_pad: The padding of the vehicle box for `proximal_links`, max(edge_spacing/2 − margin, 0).
 
     Args:
         params: `FkBoxClearanceParams`.
-        kinematics: The arm's forward kinematics; default the shared `arm_kinematics()`.
     """
 
-    def __init__(self, params: BaseModel, kinematics: ArmKinematics | None = None) -> None:
+    def __init__(self, params: BaseModel) -> None:
         super().__init__(params)
         assert isinstance(params, FkBoxClearanceParams)
-        self.kinematics = kinematics or arm_kinematics()
-        center = np.array([link.box_center for link in LINKS], dtype=float)
-        half = np.array([link.box_half for link in LINKS], dtype=float)
+        geometry = arm_geometry(params.model)
+        self.links = names = geometry.links
+        unknown = sorted(set(params.mounted_links + params.proximal_links) - set(names))
+        if unknown:
+            raise UsageError(
+                f"fk_box_clearance: links {unknown} are not bodies with a box geom ({', '.join(names)})"
+            )
+        self.joints = geometry.joints
+        self.kinematics = KinematicTree(
+            load_model(resolve_model_path(params.model)), names, joints=self.joints
+        )
+        center, half = geometry.box_center, geometry.box_half
         per_link = [box_samples(c, h, params.edge_spacing) for c, h in zip(center, half, strict=True)]
         self.samples = np.concatenate(per_link)
-        self.point_link = np.repeat(np.arange(len(LINKS)), [len(p) for p in per_link])
+        self.point_link = np.repeat(np.arange(len(names)), [len(p) for p in per_link])
         bounds = np.cumsum([0, *(len(p) for p in per_link)])
         self._slices = [slice(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
         self.proximal_pad = max(params.edge_spacing / 2 - params.margin, 0.0)
         lo, hi = np.array(params.vehicle_box_min), np.array(params.vehicle_box_max)
-        adjacent = adjacent_pairs()
         pairs = [
             (i, j)
-            for i, j in itertools.permutations(range(len(LINKS)), 2)
-            if frozenset((LINKS[i].name, LINKS[j].name)) not in adjacent
+            for i, j in itertools.permutations(range(len(names)), 2)
+            if frozenset((names[i], names[j])) not in geometry.adjacent
         ]
-        self.pairs = tuple((LINK_NAMES[i], LINK_NAMES[j]) for i, j in pairs)
+        self.pairs = tuple((names[i], names[j]) for i, j in pairs)
         # κ_self per box j: the points of every link i paired with j, as runs of consecutive links.
         self._self_boxes = sorted({j for _, j in pairs})
         self._self_points = {j: self._runs([i for i, jj in pairs if jj == j]) for j in self._self_boxes}
-        self._distal = self._runs([LINK_NAMES.index(name) for name in DISTAL_LINKS])
-        self._proximal = self._runs([LINK_NAMES.index(name) for name in PROXIMAL_LINKS])
+        excluded = {*params.mounted_links, *params.proximal_links}
+        self._distal = self._runs([k for k, name in enumerate(names) if name not in excluded])
+        self._proximal = self._runs([names.index(name) for name in params.proximal_links])
         self._constants64 = {
             "samples": torch.as_tensor(self.samples),  # (points, 3) in link frames
             "box_center": torch.as_tensor(center),
@@ -277,8 +394,8 @@ class FkBoxClearance(Shield):
             "vehicle_center": torch.as_tensor((lo + hi) / 2),
             "distal_half": torch.as_tensor((hi - lo) / 2 + params.vehicle_pad),
             "proximal_half": torch.as_tensor((hi - lo) / 2 + self.proximal_pad),
-            "lower": torch.as_tensor(LOWER, dtype=torch.float64),
-            "upper": torch.as_tensor(UPPER, dtype=torch.float64),
+            "lower": torch.as_tensor(geometry.lower, dtype=torch.float64),
+            "upper": torch.as_tensor(geometry.upper, dtype=torch.float64),
         }
         self._cache: dict[tuple[torch.dtype, torch.device], dict[str, torch.Tensor]] = {}
 
@@ -302,9 +419,9 @@ class FkBoxClearance(Shield):
         return self._cache[key]
 
     def _check(self, q: torch.Tensor, what: str) -> None:
-        if q.ndim != 2 or q.shape[1] != len(JOINTS) or not q.is_floating_point():
+        if q.ndim != 2 or q.shape[1] != len(self.joints) or not q.is_floating_point():
             raise ValueError(
-                f"fk_box_clearance: {what} must be a float tensor of shape (batch, {len(JOINTS)}), "
+                f"fk_box_clearance: {what} must be a float tensor of shape (batch, {len(self.joints)}), "
                 f"got {q.dtype} {tuple(q.shape)}"
             )
 
@@ -313,7 +430,7 @@ class FkBoxClearance(Shield):
         rotations (batch, 7, 3, 3) and origins (batch, 7, 3)."""
         self._check(q, "q")
         c = self._constants(q)
-        pose = self.kinematics(q)
+        pose = self.kinematics(q)  # the link frames
         points = torch.cat(
             [
                 torch.einsum("bki,ni->kbn", pose.rotation[:, k], c["samples"][part])

@@ -37,7 +37,7 @@ ends it) and, optionally, with a shield, when κ(q) < 0 (`terminate_on_collision
 touched nothing); it truncates after `max_steps`.
 
 Goals. A goal is a configuration drawn uniformly within the joint limits shrunk by `goal_margin`,
-mapped by the arm's forward kinematics (`plugins.tracked.kinematics.arm_kinematics`). It is kept when
+mapped by the forward kinematics of `model` (`tool_frame` and `tool_offset`). It is kept when
 its tool point lies at least `goal_min_distance` from the start's and, with a shield attached, its
 clearance κ exceeds `goal_clearance`; otherwise it is drawn again. Training resets draw from one
 `torch.Generator` seeded by `seed`. With `evaluation: true` env i always starts from segment
@@ -71,6 +71,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from abstractor import registry as reg
 from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
+from abstractor.contracts.kinematics import KinematicTree, point_positions, tree_from_file
 from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import (
     Battery,
@@ -82,8 +83,6 @@ from abstractor.contracts.task import (
     unknown_names,
 )
 from abstractor.errors import UsageError
-from plugins.tracked.arm import JOINTS, LOWER, UPPER
-from plugins.tracked.kinematics import arm_kinematics
 
 POSITION_OUTPUTS = ("x", "y", "z")
 CANDIDATES = 32
@@ -92,36 +91,36 @@ MAX_ROUNDS = 200
 
 
 class ArmReachParams(TaskParams):
-    """Params of `arm_reach` (defaults: the tracked vehicle's arm, `specs/arm.yaml`)."""
+    """Params of `arm_reach`: the arm's channels and model, then the task's rules (defaults: `specs/arm.yaml`'s)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     q: list[str] = Field(
-        default_factory=lambda: list(JOINTS),
-        min_length=1,
-        description="Joint-angle state channels (rad), in the kinematic chain's order (plugins.tracked.arm.JOINTS).",
+        min_length=1, description="Joint-angle state channels (rad), in the model's joint order."
     )
-    qd: list[str] = Field(
-        default_factory=lambda: [f"{joint}_rate" for joint in JOINTS],
-        min_length=1,
-        description="Joint-speed state channels (rad/s), in the order of q.",
-    )
+    qd: list[str] = Field(min_length=1, description="Joint-speed state channels (rad/s), in the order of q.")
     setpoint: list[str] = Field(
-        default_factory=lambda: [f"{joint}_cmd" for joint in JOINTS],
         min_length=1,
         description="Action channels of the joint setpoints (rad), in the order of q; they must be every "
         "action channel of the layout.",
     )
     fk: str = Field(default="ee", description="Derived entry with outputs x, y, z: the tool position (m).")
+    model: str = Field(
+        description="The arm's URDF or MJCF, as `pinocchio_fk` reads it (package://, python://module:function "
+        "or a path): goals are drawn as configurations and placed by its forward kinematics."
+    )
+    tool_frame: str = Field(description="The model frame (a link or body) carrying the tool centre point.")
+    tool_offset: list[float] = Field(
+        default_factory=lambda: [0.0, 0.0, 0.0], description="The tool centre point in `tool_frame` (m)."
+    )
     max_delta: list[float] = Field(
-        default_factory=lambda: [0.05, 0.04, 0.04, 0.04],
         description="Largest setpoint change per policy step per joint (rad): Δq = tanh(raw)·max_delta.",
     )
-    lower: list[float] = Field(
-        default_factory=lambda: [float(v) for v in LOWER], description="Lower joint limits (rad)."
+    lower: list[float] | None = Field(
+        default=None, description="Lower joint limits (rad); default the model's."
     )
-    upper: list[float] = Field(
-        default_factory=lambda: [float(v) for v in UPPER], description="Upper joint limits (rad)."
+    upper: list[float] | None = Field(
+        default=None, description="Upper joint limits (rad); default the model's."
     )
     setpoint_margin: float = Field(
         default=0.15,
@@ -198,20 +197,38 @@ class ArmReachParams(TaskParams):
         description="Env i starts from segment i mod len(segments), its goal a function of (seed, i) only.",
     )
 
+    def tool_tree(self) -> KinematicTree:
+        """The forward kinematics of `tool_frame` (joints in the model's order, which is q's)."""
+        return tree_from_file(self.model, [self.tool_frame])
+
+    def limits(self) -> tuple[list[float], list[float]]:
+        """The joint limits (rad): `lower` and `upper`, or the model's where they are not given."""
+        c = self.tool_tree().constants
+        lower = self.lower if self.lower is not None else [float(v) for v in c.lower]
+        upper = self.upper if self.upper is not None else [float(v) for v in c.upper]
+        return lower, upper
+
     @model_validator(mode="after")
     def _consistent(self) -> ArmReachParams:
         n = len(self.q)
+        joints = self.tool_tree().constants.joints
+        if len(joints) != n:
+            raise ValueError(
+                f"q names {n} channels but the model {self.model} has {len(joints)} joints {list(joints)}"
+            )
+        lower, upper = self.limits()
         sizes: dict[str, list[str] | list[float]] = {
-            "qd": self.qd, "setpoint": self.setpoint, "max_delta": self.max_delta,
-            "lower": self.lower, "upper": self.upper,
+            "qd": self.qd, "setpoint": self.setpoint, "max_delta": self.max_delta, "lower": lower, "upper": upper,
         }  # fmt: skip
         wrong = {k: len(v) for k, v in sizes.items() if len(v) != n}
         if wrong:
             raise ValueError(f"{sorted(wrong)} need one entry per joint of q ({n}), got {wrong}")
+        if len(self.tool_offset) != 3:
+            raise ValueError(f"tool_offset must have 3 entries (x, y, z), got {len(self.tool_offset)}")
         if any(d <= 0 for d in self.max_delta):
             raise ValueError(f"max_delta must be positive, got {self.max_delta}")
         for margin, what in ((self.setpoint_margin, "setpoint_margin"), (self.goal_margin, "goal_margin")):
-            if any(lo + margin >= hi - margin for lo, hi in zip(self.lower, self.upper, strict=True)):
+            if any(lo + margin >= hi - margin for lo, hi in zip(lower, upper, strict=True)):
                 raise ValueError(f"{what} {margin} leaves no room inside the joint limits")
         return self
 
@@ -279,7 +296,8 @@ class ArmReach(Task):
         self.n_actions = self.n_joints
         self.n_obs = 4 * self.n_joints + 10
         self.action_repeat, self.max_steps = p.action_repeat, p.max_steps
-        self.kinematics = arm_kinematics()
+        self.kinematics = p.tool_tree()
+        self._tool_offset = torch.tensor([p.tool_offset], dtype=torch.float64)
         self._columns(layout)
         self._load_segments(segments)
         dev, n, j = self.device, num_envs, self.n_joints
@@ -287,7 +305,7 @@ class ArmReach(Task):
         def row(values: Sequence[float]) -> torch.Tensor:
             return torch.tensor(list(values), dtype=torch.float32, device=dev)
 
-        self.lower, self.upper = row(p.lower), row(p.upper)
+        self.lower, self.upper = (row(v) for v in p.limits())
         self.mid, self.half = (self.upper + self.lower) / 2, (self.upper - self.lower) / 2
         self.setpoint_low, self.setpoint_high = self.lower + p.setpoint_margin, self.upper - p.setpoint_margin
         self.max_delta = row(p.max_delta)
@@ -307,6 +325,8 @@ class ArmReach(Task):
         self.clearance = torch.zeros(n, device=dev)
         self.fresh = torch.ones(n, dtype=torch.bool, device=dev)  # reset since the last clearance update
         self._evaluation_goals: tuple[torch.Tensor, torch.Tensor] | None = None
+        #: The attached shield's obstacle box and ground, for the figures (empty without a shield).
+        self._scene: dict[str, Any] = {}
 
     def _columns(self, layout: Layout) -> None:
         p = self.params
@@ -337,7 +357,7 @@ class ArmReach(Task):
         #: Joint angles at each segment's start state (rad). Shape: (S, joints).
         self.start_q = self.ref_z[:, h - 1][:, self.q_columns].float()
         #: Tool position at each segment's start state, by the arm's FK (m). Shape: (S, 3).
-        self.start_position = self.kinematics.tool_position(self.start_q.cpu()).to(dev)
+        self.start_position = self.tool_position(self.start_q.cpu()).to(dev)
 
     # ------------------------------------------------------------------------------------ goals
 
@@ -372,9 +392,7 @@ class ArmReach(Task):
                     [torch.rand(CANDIDATES, self.n_joints, generator=generators[int(r)]) for r in rows]
                 )
             q = (low + u * span).reshape(len(rows), CANDIDATES, self.n_joints)
-            points = self.kinematics.tool_position(q.reshape(-1, self.n_joints)).reshape(
-                len(rows), CANDIDATES, 3
-            )
+            points = self.tool_position(q.reshape(-1, self.n_joints)).reshape(len(rows), CANDIDATES, 3)
             ok = torch.linalg.vector_norm(points - start[rows, None], dim=-1) >= p.goal_min_distance
             if self.shield is not None:
                 kappa = self.shield.clearance(q.reshape(-1, self.n_joints)).reshape(len(rows), CANDIDATES)
@@ -408,6 +426,13 @@ class ArmReach(Task):
         """Use `shield` to filter setpoints, screen goals and observe the clearance."""
         super().attach_shield(shield)
         self._evaluation_goals = None
+        params = getattr(shield, "params", None)
+        box_min, box_max = getattr(params, "vehicle_box_min", None), getattr(params, "vehicle_box_max", None)
+        ground_z = getattr(params, "ground_z", None)
+        self._scene = {
+            **({"box_min": list(box_min), "box_max": list(box_max)} if box_min and box_max else {}),
+            **({"ground_z": float(ground_z)} if ground_z is not None else {}),
+        }
 
     def reset(self, env_ids: torch.Tensor, provider: Provider) -> WarmStart:
         """Draw a segment and a goal per env in `env_ids` (shape (n,)); restart the setpoint.
@@ -643,6 +668,7 @@ class ArmReach(Task):
             "rejections": int(trace["rejected"][1:].sum()),
             "path": path.tolist(),
             "goal": [float(trace[f"goal_{a}"][0]) for a in POSITION_OUTPUTS],
+            **({"scene": self._scene} if self._scene else {}),
         }
 
     def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
@@ -672,20 +698,22 @@ class ArmReach(Task):
     ) -> list[Path]:
         """Tool paths with their goals, side view (x–z) and top view (x–y); success green, failure red.
 
-        The tracked vehicle's hull (grey box) and the ground (grey line) are drawn for orientation.
+        The shield's obstacle box (grey) and ground (grey line), when the episodes carry them (`scene`),
+        are drawn for orientation.
         """
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        from plugins.tracked.m113 import ground_z_in_arm_base, hull_in_arm_base
-
         fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
-        (x0, y0, z0), (x1, y1, z1) = hull_in_arm_base()
-        for ax, (lo, hi) in zip(axes, (((x0, z0), (x1, z1)), ((x0, y0), (x1, y1))), strict=True):
-            ax.add_patch(plt.Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], color="0.85", zorder=0))
-        axes[0].axhline(ground_z_in_arm_base(), color="0.5", linewidth=1.0, zorder=0)
+        scene: dict[str, Any] = next((e["scene"] for e in episodes if e.get("scene")), {})
+        if "box_min" in scene and "box_max" in scene:
+            (x0, y0, z0), (x1, y1, z1) = scene["box_min"], scene["box_max"]
+            for ax, (lo, hi) in zip(axes, (((x0, z0), (x1, z1)), ((x0, y0), (x1, y1))), strict=True):
+                ax.add_patch(plt.Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], color="0.85", zorder=0))
+        if scene.get("ground_z") is not None:
+            axes[0].axhline(scene["ground_z"], color="0.5", linewidth=1.0, zorder=0)
         for e in episodes:
             path, goal = np.asarray(e["path"]).reshape(-1, 3), np.asarray(e["goal"])
             color = "tab:green" if e["success"] else "tab:red"
@@ -708,6 +736,10 @@ class ArmReach(Task):
         return [path_png]
 
     # ------------------------------------------------------------------------------------- helpers
+
+    def tool_position(self, q: torch.Tensor) -> torch.Tensor:
+        """The tool centre point by the model's forward kinematics (m). q: (n, joints) → (n, 3), q's dtype."""
+        return point_positions(self.kinematics(q), self._tool_offset)[:, 0]
 
     def _tool(self, provider: Provider) -> torch.Tensor:
         """The tool position (m). Shape: (num_envs, 3), float32."""

@@ -15,6 +15,7 @@ import torch
 
 from abstractor.contracts.kinematics import KinematicTree, tree_from_file
 from plugins.tracked.arm import JOINTS, LINKS, TOOL_LINK, TOOL_POS
+from plugins.tracked.m113 import ground_z_in_arm_base, hull_in_arm_base
 
 MODEL = "package://plugins.tracked/assets/tracked_arm.xml"
 """The arm's MJCF, as a `pinocchio_fk` model reference."""
@@ -67,3 +68,35 @@ class ArmKinematics:
 def arm_kinematics() -> ArmKinematics:
     """The shared `ArmKinematics` of the tracked vehicle's arm."""
     return ArmKinematics()
+
+
+def shield_params(**overrides: object) -> dict[str, object]:
+    """`fk_box_clearance` params of this arm on the M113 hull (what `specs/arm.yaml` writes out), as a dict.
+
+    The vehicle box is the hull and the ground the flat ground at the design ride height, both in the
+    arm-base frame (`m113.hull_in_arm_base`, `m113.ground_z_in_arm_base`).
+    """
+    low, high = hull_in_arm_base()
+    return {
+        "model": MODEL,
+        "mounted_links": ["shoulder"],
+        "proximal_links": ["biceps"],
+        "vehicle_box_min": [float(v) for v in low],
+        "vehicle_box_max": [float(v) for v in high],
+        "ground_z": float(ground_z_in_arm_base()),
+        **overrides,
+    }
+
+
+def task_params(**overrides: object) -> dict[str, object]:
+    """`arm_reach` params of this arm (the channels and model `specs/arm.yaml` writes out), as a dict."""
+    return {
+        "q": list(JOINTS),
+        "qd": [f"{joint}_rate" for joint in JOINTS],
+        "setpoint": [f"{joint}_cmd" for joint in JOINTS],
+        "model": MODEL,
+        "tool_frame": TOOL_LINK,
+        "tool_offset": list(TOOL_POS),
+        "max_delta": [0.05, 0.04, 0.04, 0.04],
+        **overrides,
+    }

@@ -31,7 +31,7 @@ from plugins.derived.pinocchio_fk import PinocchioFk, PinocchioFkParams
 from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
 from plugins.tasks.arm_reach import ArmReach, ArmReachParams
 from plugins.tracked.arm import HOME, JOINTS, LOWER, TOOL_LINK, TOOL_POS, UPPER
-from plugins.tracked.kinematics import MODEL, arm_kinematics
+from plugins.tracked.kinematics import MODEL, arm_kinematics, shield_params, task_params
 from tests.conftest import ROOT
 from tests.plugins.test_fk_shield import ONTO_THE_HULL
 
@@ -112,11 +112,11 @@ SEGMENTS = [make_segment(seed) for seed in range(3)]
 
 
 def shield() -> FkBoxClearance:
-    return FkBoxClearance(FkBoxClearanceParams())
+    return FkBoxClearance(FkBoxClearanceParams.model_validate(shield_params()))
 
 
 def make_task(num_envs: int = NUM_ENVS, **overrides: object) -> ArmReach:
-    params = ArmReachParams.model_validate(overrides)
+    params = ArmReachParams.model_validate(task_params(**overrides))
     return ArmReach(params, LAYOUT, SEGMENTS, num_envs, DT, torch.device("cpu"))
 
 
@@ -172,7 +172,9 @@ def test_a_recorded_setpoint_into_the_hull_restarts_from_the_state_under_a_shiel
     bad = Segment("reach", 0, SEG_HISTORY, s.z, a, s.derived, None, "into the hull")
     q = s.z[SEG_HISTORY - 1, :4].float()
     for guard, expected in ((None, torch.tensor(ONTO_THE_HULL).float()), (shield(), q)):
-        task = ArmReach(ArmReachParams(), LAYOUT, [bad], 1, DT, torch.device("cpu"))
+        task = ArmReach(
+            ArmReachParams.model_validate(task_params()), LAYOUT, [bad], 1, DT, torch.device("cpu")
+        )
         env = TaskEnv(task, LagProvider(1), guard)
         torch.testing.assert_close(task.setpoint[0], torch.clamp(expected, SETPOINT_LOW, SETPOINT_HIGH))
         _, _, _, _, extras = env.step(torch.zeros(1, 4))
@@ -375,7 +377,7 @@ def test_batteries_measure_the_specs_rejection_rule_and_the_other() -> None:
     task = make_task()
     assert task.batteries() == (Battery("goals"),)  # no shield: one rule, one battery
     for own, other in (("project", "hold"), ("slide", "hold"), ("hold", "project")):
-        task.attach_shield(FkBoxClearance(FkBoxClearanceParams.model_validate({"fallback": own})))
+        task.attach_shield(FkBoxClearance(FkBoxClearanceParams.model_validate(shield_params(fallback=own))))
         goals, second = task.batteries()
         assert goals == Battery("goals")  # the spec's own shield and params
         assert second == Battery(f"goals_{other}", shield_overrides={"fallback": other})
@@ -387,12 +389,12 @@ def test_misuse_is_reported() -> None:
     with pytest.raises(UsageError, match="every action channel"):
         make_task(setpoint=["shoulder_yaw_cmd"] * 4)
     with pytest.raises(ValueError, match="one entry per joint"):
-        ArmReachParams.model_validate({"max_delta": [0.05]})
+        ArmReachParams.model_validate(task_params(max_delta=[0.05]))
     with pytest.raises(ValueError, match="leaves no room"):
-        ArmReachParams.model_validate({"goal_margin": 2.0})
+        ArmReachParams.model_validate(task_params(goal_margin=2.0))
     with pytest.raises(UsageError, match="history"):
         short = Segment("reach", 0, 1, SEGMENTS[0].z, SEGMENTS[0].a, SEGMENTS[0].derived, None, "x")
-        ArmReach(ArmReachParams(), LAYOUT, [short], 2, DT, torch.device("cpu"))
+        ArmReach(ArmReachParams.model_validate(task_params()), LAYOUT, [short], 2, DT, torch.device("cpu"))
 
 
 def test_on_the_reach_simulator() -> None:

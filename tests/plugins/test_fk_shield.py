@@ -15,10 +15,8 @@ import torch
 
 import plugins.shields  # noqa: F401  (registers `fk_box_clearance`)
 from abstractor import registry as reg
+from abstractor.spec import load_spec
 from plugins.shields.fk_clearance import (
-    DISTAL_LINKS,
-    MOUNTED_LINKS,
-    PROXIMAL_LINKS,
     FkBoxClearance,
     FkBoxClearanceParams,
     box_samples,
@@ -27,9 +25,13 @@ from plugins.shields.fk_clearance import (
 )
 from plugins.tracked import mjcf
 from plugins.tracked.arm import HOME, JOINTS, LINKS, LOWER, UPPER, adjacent_pairs, arm_only_xml
-from plugins.tracked.kinematics import LINK_NAMES
+from plugins.tracked.kinematics import LINK_NAMES, arm_kinematics, shield_params
 from plugins.tracked.m113 import HULL_MAX, HULL_MIN, M113, MOUNT, ground_z_in_arm_base, hull_in_arm_base
+from tests.conftest import ROOT
 
+MOUNTED_LINKS = ("shoulder",)  # the spec's mounted_links
+PROXIMAL_LINKS = ("biceps",)  # the spec's proximal_links
+DISTAL_LINKS = ("elbow", "wrist", "end_effector", "finger_left", "finger_right")  # the rest
 MARGIN = 0.03
 GROUND = ground_z_in_arm_base()  # the real ground in the arm-base frame (about 1.83 m below the base)
 RAISED_GROUND = -0.9  # a ground the arm reaches almost everywhere in front and beside the vehicle
@@ -46,7 +48,7 @@ FOLDED_TOO_FAR = (0.0, 0.6, -3.0, -1.6)
 
 def shield(**params: float | str) -> FkBoxClearance:
     info = reg.shields.get("fk_box_clearance")
-    made = info.obj(info.params.model_validate(params))
+    made = info.obj(info.params.model_validate(shield_params(**params)))
     assert isinstance(made, FkBoxClearance)
     return made
 
@@ -66,7 +68,7 @@ def scene_xml(ground_z: float, self_collide: bool = False) -> str:
     they collide with the arm only. Parent filtering is off: otherwise MuJoCo would drop the shoulder's
     contacts with the world (its parent, the arm base, is welded to the world).
     """
-    params = FkBoxClearanceParams()
+    params = FkBoxClearanceParams.model_validate(shield_params())
     low, high = np.array(params.vehicle_box_min), np.array(params.vehicle_box_max)
     centre, half = (low + high) / 2, (high - low) / 2
     static = (
@@ -110,8 +112,13 @@ def mujoco_contacts(q: np.ndarray, xml: str) -> list[list[tuple[str, str, float]
 def test_registered_with_strict_params() -> None:
     info = reg.shields.get("fk_box_clearance")
     assert info.obj is FkBoxClearance and info.params is FkBoxClearanceParams
-    params = FkBoxClearanceParams()
-    # The defaults are the hull and the ground seen from the arm mount (plugins.tracked.m113).
+    params = FkBoxClearanceParams.model_validate(load_spec(ROOT / "specs" / "arm.yaml").shield.params)
+    expected = FkBoxClearanceParams.model_validate(shield_params(fallback="project"))
+    numbers = ("vehicle_box_min", "vehicle_box_max", "ground_z")
+    assert params.model_dump(exclude=set(numbers)) == expected.model_dump(exclude=set(numbers))
+    for name in numbers:  # the spec writes 0.164 where the subtraction gives 0.16399999999999998
+        np.testing.assert_allclose(getattr(params, name), getattr(expected, name), atol=1e-12)
+    # The spec's vehicle box and ground are the hull and the ground seen from the arm mount (plugins.tracked.m113).
     np.testing.assert_allclose(params.vehicle_box_min, np.subtract(HULL_MIN, MOUNT), atol=1e-12)
     np.testing.assert_allclose(params.vehicle_box_max, np.subtract(HULL_MAX, MOUNT), atol=1e-12)
     assert params.ground_z == pytest.approx(-(M113().ride_height + MOUNT[2]), abs=1e-12)
@@ -126,7 +133,7 @@ def test_registered_with_strict_params() -> None:
         {"padding": 0.2},
     ):
         with pytest.raises(pydantic.ValidationError):
-            FkBoxClearanceParams.model_validate(bad)
+            FkBoxClearanceParams.model_validate(shield_params(**bad))
 
 
 def test_the_shield_and_the_backend_share_the_hull_the_mount_and_the_ground() -> None:
@@ -144,7 +151,7 @@ def test_the_shield_and_the_backend_share_the_hull_the_mount_and_the_ground() ->
     )
     base = data.body("arm_base").xpos
     np.testing.assert_allclose(base, np.add(MOUNT, (0, 0, spec.ride_height)), atol=1e-12)
-    params = FkBoxClearanceParams()
+    params = FkBoxClearanceParams.model_validate(shield_params())
     assert params.ground_z == pytest.approx(-base[2], abs=1e-12)  # the ground plane is z = 0
     np.testing.assert_allclose(params.vehicle_box_min, data.geom_xpos[hull.id] - hull.size - base, atol=1e-6)
     np.testing.assert_allclose(params.vehicle_box_max, data.geom_xpos[hull.id] + hull.size - base, atol=1e-6)
@@ -221,6 +228,8 @@ def test_samples_are_the_corners_the_centre_and_the_edges() -> None:
     )
     assert len(guard.pairs) == 24  # 21 unordered pairs minus 9 joined or welded, both directions
     assert {*MOUNTED_LINKS, *PROXIMAL_LINKS, *DISTAL_LINKS} == set(LINK_NAMES)
+    assert guard.links == LINK_NAMES and guard.joints == JOINTS  # read from the MJCF, in the table's order
+    np.testing.assert_array_equal(guard._constants64["lower"].numpy(), LOWER)
     assert guard.proximal_pad == pytest.approx(0.1 / 2 - MARGIN)
     assert shield(margin=0.08).proximal_pad == 0.0
 
@@ -295,7 +304,7 @@ def test_home_is_safe() -> None:
     assert min(terms.values()) > MARGIN, terms
     assert terms["vehicle"] > 0.1 and terms["ground"] > 1.0, terms  # well clear of the padded hull
     assert float(guard.clearance(q64(HOME))) > MARGIN
-    tool = guard.kinematics(q64(HOME)).tool[0]
+    tool = arm_kinematics()(q64(HOME)).tool[0]
     # In front of the hull, below the roof, above the ground.
     assert tool[0] > HULL_FRONT + 0.5 and GROUND < float(tool[2]) < 0.0
     step = HOME + np.array([0.05, -0.05, 0.05, 0.05])
@@ -312,7 +321,7 @@ def test_the_default_ground_is_within_reach_in_front_of_the_hull() -> None:
     )  # fmt: skip
     guard = shield()
     terms = guard.clearance_terms(grid)
-    tool = guard.kinematics(grid).tool
+    tool = arm_kinematics()(grid).tool
     clear = (terms["vehicle"] >= MARGIN) & (terms["self"] >= MARGIN) & (tool[:, 0] > HULL_FRONT)
     lowest = float(tool[clear, 2].min())
     allowed = clear & (terms["ground"] >= MARGIN)
