@@ -439,6 +439,7 @@ API_MODULES = (
     "abstractor.contracts.excitation",
     "abstractor.contracts.derived",
     "abstractor.contracts.kinematics",
+    "abstractor.contracts.kit",
     "abstractor.contracts.model",
     "abstractor.contracts.env",
     "abstractor.contracts.task",

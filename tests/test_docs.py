@@ -126,6 +126,7 @@ API_MODULES = [
                                                    "learner")),
     "abstractor.contracts.env",
     "abstractor.contracts.kinematics",
+    "abstractor.contracts.kit",
     "abstractor.env.references",
 ]  # fmt: skip
 

@@ -60,7 +60,6 @@ fallback already is `hold`, `goals_project`; both share the summary columns.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -70,8 +69,20 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from abstractor import registry as reg
-from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
+from abstractor.contracts.env import Layout, Provider, Segment, WarmStart
 from abstractor.contracts.kinematics import KinematicTree, point_positions, tree_from_file
+from abstractor.contracts.kit import (
+    SegmentBank,
+    action_rate_l2,
+    env_generators,
+    exp_kernel,
+    finite_or_zero,
+    nonfinite_rows,
+    per_regime_summary,
+    reach_episode_summary,
+    reach_paths_figure,
+    rejection_sample,
+)
 from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import (
     Battery,
@@ -233,23 +244,6 @@ class ArmReachParams(TaskParams):
         return self
 
 
-def distance_exp(distance: torch.Tensor, scale: float) -> torch.Tensor:
-    """exp(−d / s), in (0, 1]. Shape: like `distance`."""
-    return torch.exp(-distance / scale)
-
-
-def action_rate_l2(action: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
-    """‖a_t − a_{t−1}‖². Shapes: (n, m) → (n,)."""
-    return ((action - previous) ** 2).sum(dim=1)
-
-
-def _seed_of(seed: int, env: int) -> int:
-    """A 63-bit seed for env `env` of battery seed `seed`."""
-    return int(
-        np.random.SeedSequence([seed & 0xFFFFFFFF, env]).generate_state(2, np.uint64)[0] >> np.uint64(1)
-    )
-
-
 @reg.tasks.register("arm_reach", params=ArmReachParams)
 class ArmReach(Task):
     """Reach a goal point with an arm's tool by moving an absolute joint setpoint (the paper's arm task).
@@ -341,23 +335,12 @@ class ArmReach(Task):
         self.position_columns = [layout.d(p.fk, name) for name in POSITION_OUTPUTS]
 
     def _load_segments(self, segments: Sequence[Segment]) -> None:
-        layout = self.layout
-        self.h = h = check_segments(segments, layout, "arm_reach", min_history=2)
-        dev = self.device
-        self.ref_z = torch.stack([s.z[:h] for s in segments]).double().to(dev)  # (S, h, n_state)
-        self.ref_a = torch.stack([s.a[:h] for s in segments]).double().to(dev)  # (S, h, n_action)
-        self.ref_derived = {
-            name: torch.stack([s.derived[name][h - 1] for s in segments]).double().to(dev)
-            for name in layout.derived
-        }
-        self.segment_regime = torch.tensor([layout.regimes.index(s.regime) for s in segments], device=dev)
-        self.segment_seed = torch.tensor([s.seed for s in segments], dtype=torch.long, device=dev)
-        commands = [s.commands for s in segments]
-        self.commands = [c for c in commands if c is not None] if all(c is not None for c in commands) else []
+        self.bank = SegmentBank.build(segments, self.layout, "arm_reach", self.device)
+        self.h = self.bank.history
         #: Joint angles at each segment's start state (rad). Shape: (S, joints).
-        self.start_q = self.ref_z[:, h - 1][:, self.q_columns].float()
+        self.start_q = self.bank.start_state()[:, self.q_columns].float()
         #: Tool position at each segment's start state, by the arm's FK (m). Shape: (S, 3).
-        self.start_position = self.tool_position(self.start_q.cpu()).to(dev)
+        self.start_position = self.tool_position(self.start_q.cpu()).to(self.device)
 
     # ------------------------------------------------------------------------------------ goals
 
@@ -377,47 +360,31 @@ class ArmReach(Task):
             UsageError: no valid goal after `MAX_ROUNDS` rounds of `CANDIDATES` draws.
         """
         p = self.params
-        n = len(seg)
         start = self.start_position[seg].cpu()
         low = self.lower.cpu() + p.goal_margin
         span = self.upper.cpu() - p.goal_margin - low
-        goals, configurations = torch.zeros(n, 3), torch.zeros(n, self.n_joints)
-        todo = torch.ones(n, dtype=torch.bool)
-        for _ in range(MAX_ROUNDS):
-            rows = todo.nonzero().flatten()
-            if len(generators) == 1:
-                u = torch.rand(len(rows), CANDIDATES, self.n_joints, generator=generators[0])
-            else:
-                u = torch.stack(
-                    [torch.rand(CANDIDATES, self.n_joints, generator=generators[int(r)]) for r in rows]
-                )
-            q = (low + u * span).reshape(len(rows), CANDIDATES, self.n_joints)
-            points = self.tool_position(q.reshape(-1, self.n_joints)).reshape(len(rows), CANDIDATES, 3)
-            ok = torch.linalg.vector_norm(points - start[rows, None], dim=-1) >= p.goal_min_distance
+        j = self.n_joints
+
+        def propose(rows: torch.Tensor, u: torch.Tensor) -> dict[str, torch.Tensor]:
+            q = low + u * span
+            return {"goal": self.tool_position(q.reshape(-1, j)).reshape(len(rows), -1, 3), "q": q}
+
+        def accept(rows: torch.Tensor, c: dict[str, torch.Tensor]) -> torch.Tensor:
+            ok = torch.linalg.vector_norm(c["goal"] - start[rows, None], dim=-1) >= p.goal_min_distance
             if self.shield is not None:
-                kappa = self.shield.clearance(q.reshape(-1, self.n_joints)).reshape(len(rows), CANDIDATES)
-                ok &= kappa > p.goal_clearance
-            found = ok.any(dim=1)
-            first = ok.float().argmax(dim=1)
-            goals[rows[found]] = points[found, first[found]]
-            configurations[rows[found]] = q[found, first[found]]
-            todo[rows[found]] = False
-            if not todo.any():
-                return goals.to(self.device), configurations.to(self.device)
-        raise UsageError(
-            f"arm_reach found no goal for {int(todo.sum())} envs: goal_margin, goal_clearance and "
-            "goal_min_distance leave (almost) no valid configuration"
-        )
+                ok &= self.shield.clearance(c["q"].reshape(-1, j)).reshape(len(rows), -1) > p.goal_clearance
+            return ok
+
+        what = "goal (goal_margin, goal_clearance and goal_min_distance leave almost no valid configuration)"
+        drawn = rejection_sample(len(seg), propose, accept, generators, j, CANDIDATES, MAX_ROUNDS, what)
+        return drawn["goal"].to(self.device), drawn["q"].to(self.device)
 
     def _evaluation_goal_table(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Goal (and its configuration) of every env in evaluation mode, drawn once, each from a
         generator seeded by (seed, env)."""
         if self._evaluation_goals is None:
             seg = torch.arange(self.num_envs, device=self.device) % len(self.segments)
-            generators = [
-                torch.Generator().manual_seed(_seed_of(self.params.seed, i)) for i in range(self.num_envs)
-            ]
-            self._evaluation_goals = self._draw_goals(seg, generators)
+            self._evaluation_goals = self._draw_goals(seg, env_generators(self.params.seed, self.num_envs))
         return self._evaluation_goals
 
     # ------------------------------------------------------------------------------------ contract
@@ -447,14 +414,14 @@ class ArmReach(Task):
             goals, configurations = self._evaluation_goal_table()
             self.goal[ids], self.goal_q[ids] = goals[ids], configurations[ids]
         else:
-            seg = torch.randint(len(self.segments), (len(ids),), generator=self.generator).to(self.device)
+            seg = self.bank.draw(len(ids), self.generator)
             self.goal[ids], self.goal_q[ids] = self._draw_goals(seg, [self.generator])
         h = self.h
         self.segment[ids] = seg
         self.step_count[ids] = 0
-        applied = self._clip(self.ref_a[seg, h - 2][:, self.setpoint_columns].float())
+        applied = self._clip(self.bank.a[seg, h - 2][:, self.setpoint_columns].float())
         if self.shield is not None:  # a recorded command into an obstacle: start from the state instead
-            q = self._clip(self.ref_z[seg, h - 1][:, self.q_columns].float())
+            q = self._clip(self.bank.z[seg, h - 1][:, self.q_columns].float())
             applied, _ = self.shield.filter(q, applied)
         self.setpoint[ids] = applied
         self.tanh_action[ids] = 0.0
@@ -464,14 +431,7 @@ class ArmReach(Task):
         self.success[ids] = False
         self.rejected[ids] = False
         self.fresh[ids] = True
-        return WarmStart(
-            z=self.ref_z[seg],
-            a=self.ref_a[seg],
-            regime=self.segment_regime[seg],
-            derived={name: values[seg] for name, values in self.ref_derived.items()},
-            seed=self.segment_seed[seg],
-            commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
-        )
+        return self.bank.warm_start(seg)
 
     @classmethod
     def layout_problems(cls, params: BaseModel, layout: Layout) -> list[tuple[str, str]]:
@@ -550,7 +510,7 @@ class ArmReach(Task):
     def reward(self, provider: Provider) -> torch.Tensor:
         """Distance exp, action-rate penalty, success bonus, shield penalty, progress. Shape: (num_envs,)."""
         p = self.params
-        r = distance_exp(self.distance, p.distance_scale) + p.progress_weight * self.progress
+        r = exp_kernel(self.distance, p.distance_scale) + p.progress_weight * self.progress
         r = r - p.action_rate_weight * action_rate_l2(self.tanh_action, self.previous_tanh)
         r = r + p.success_bonus * self.success.float() - p.shield_penalty * self.rejected.float()
         return r  # TaskEnv counts a non-finite reward and replaces it by 0
@@ -559,7 +519,7 @@ class ArmReach(Task):
         """Success, a non-finite state or tool position, a joint-limit hit, a predicted collision."""
         p = self.params
         z = provider.z.to(self.device, torch.float32)
-        done = self.success | ~torch.isfinite(z).all(dim=1) | ~torch.isfinite(self._tool(provider)).all(dim=1)
+        done = self.success | nonfinite_rows(z, self._tool(provider))
         if p.terminate_at_limits:
             done |= self._at_limit(z[:, self.q_columns])
         if self.shield is not None and p.terminate_on_collision:
@@ -602,7 +562,7 @@ class ArmReach(Task):
             self.tanh_action,
         ]
         obs = torch.cat(parts, dim=1)
-        return torch.where(torch.isfinite(obs), obs, torch.zeros_like(obs))
+        return finite_or_zero(obs)
 
     # ------------------------------------------------------------------------------------ transfer
 
@@ -642,10 +602,7 @@ class ArmReach(Task):
         A contact (limit) counts when a step reports `arm.contacts` > 0 (a joint at its limit) or the
         simulator ended the episode for one ("ended: contact: …", "ended: joint limit: …").
         """
-        p = self.params
         distance = trace["distance"]
-        steps = len(distance) - 1
-        reached = np.flatnonzero(distance[1:] < p.success_radius)
         ended = status.startswith("ended:")
         contact_steps = int((trace["contacts"][1:] > 0).sum()) if "contacts" in trace else 0
         if ended and "contact" in status:
@@ -654,42 +611,31 @@ class ArmReach(Task):
         if ended and "limit" in status:
             limit_steps = max(limit_steps, 1)
         path = np.stack([trace[f"ee_{a}"] for a in POSITION_OUTPUTS], axis=1)
+        goal = [trace[f"goal_{a}"][0] for a in POSITION_OUTPUTS]
+        reach = reach_episode_summary(
+            distance, self.params.success_radius, self.dt * self.action_repeat, path, goal
+        )
+        reach["success"] = reach.pop(
+            "reached"
+        )  # success: any step within the radius (the episode ends there)
+        reach["time_to_success_s"] = reach.pop("time_to_reach_s")
         return {
             "status": status,
-            "steps": steps,
-            "success": bool(len(reached)),
-            "final_distance": float(distance[-1]),
-            "closest_distance": float(distance[1:].min() if steps else distance[0]),
-            "time_to_success_s": float((reached[0] + 1) * self.dt * self.action_repeat)
-            if len(reached)
-            else None,
+            **reach,
             "contact_steps": contact_steps,
             "limit_violations": limit_steps,
             "rejections": int(trace["rejected"][1:].sum()),
-            "path": path.tolist(),
-            "goal": [float(trace[f"goal_{a}"][0]) for a in POSITION_OUTPUTS],
             **({"scene": self._scene} if self._scene else {}),
         }
 
     def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
         """Per regime: goals, successes and rate, medians of final / closest distance and time to success,
-        total contact steps, limit violations and shield rejections."""
-        out: dict[str, dict[str, float]] = {}
-        for regime in dict.fromkeys(e["regime"] for e in episodes):
-            rows = [e for e in episodes if e["regime"] == regime]
-            times = [r["time_to_success_s"] for r in rows if r["time_to_success_s"] is not None]
-            successes = sum(bool(r["success"]) for r in rows)
-            out[regime] = {
-                "goals": len(rows),
-                "successes": successes,
-                "success_rate": successes / len(rows),
-                "median_final_distance": float(np.median([r["final_distance"] for r in rows])),
-                "median_closest_distance": float(np.median([r["closest_distance"] for r in rows])),
-                "median_time_to_success_s": float(np.median(times)) if times else math.nan,
-                "contacts": sum(r["contact_steps"] for r in rows),
-                "limit_violations": sum(r["limit_violations"] for r in rows),
-                "rejections": sum(r["rejections"] for r in rows),
-            }
+        total contact steps (``contacts``), limit violations and shield rejections."""
+        medians = ("final_distance", "closest_distance", "time_to_success_s")
+        sums = ("contact_steps", "limit_violations", "rejections")
+        out = per_regime_summary(episodes, medians=medians, sums=sums)
+        for row in out.values():
+            row["contacts"] = row.pop("contact_steps")
         return out
 
     @classmethod
@@ -701,39 +647,22 @@ class ArmReach(Task):
         The shield's obstacle box (grey) and ground (grey line), when the episodes carry them (`scene`),
         are drawn for orientation.
         """
-        import matplotlib
-
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
         scene: dict[str, Any] = next((e["scene"] for e in episodes if e.get("scene")), {})
-        if "box_min" in scene and "box_max" in scene:
-            (x0, y0, z0), (x1, y1, z1) = scene["box_min"], scene["box_max"]
-            for ax, (lo, hi) in zip(axes, (((x0, z0), (x1, z1)), ((x0, y0), (x1, y1))), strict=True):
-                ax.add_patch(plt.Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], color="0.85", zorder=0))
-        if scene.get("ground_z") is not None:
-            axes[0].axhline(scene["ground_z"], color="0.5", linewidth=1.0, zorder=0)
-        for e in episodes:
-            path, goal = np.asarray(e["path"]).reshape(-1, 3), np.asarray(e["goal"])
-            color = "tab:green" if e["success"] else "tab:red"
-            for ax, (i, j) in zip(axes, ((0, 2), (0, 1)), strict=True):
-                ax.plot(path[:, i], path[:, j], color=color, linewidth=0.8, alpha=0.6)
-                ax.plot(path[:1, i], path[:1, j], "o", color="0.4", markersize=2.5)
-                ax.plot(goal[i], goal[j], "x", color=color, markersize=5)
-        rate = ", ".join(f"{r}: {int(s['successes'])}/{int(s['goals'])}" for r, s in summary.items())
-        for ax, (xlabel, ylabel, view) in zip(
-            axes, (("x (m)", "z (m)", "side"), ("x (m)", "y (m)", "top")), strict=True
-        ):
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel(ylabel)
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.set_title(f"{battery} ({view}): tool paths to goals (x); {rate}")
-        fig.tight_layout()
+
+        def obstacles(axes: Sequence[Any]) -> None:
+            if "box_min" in scene and "box_max" in scene:
+                (x0, y0, z0), (x1, y1, z1) = scene["box_min"], scene["box_max"]
+                for ax, (lo, hi) in zip(axes, (((x0, z0), (x1, z1)), ((x0, y0), (x1, y1))), strict=True):
+                    ax.add_patch(plt.Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], color="0.85", zorder=0))
+            if scene.get("ground_z") is not None:
+                axes[0].axhline(scene["ground_z"], color="0.5", linewidth=1.0, zorder=0)
+
+        views = [(0, 2, "side", "x (m),z (m)"), (0, 1, "top", "x (m),y (m)")]
         path_png = Path(out) / f"{battery}_reach_paths.png"
-        fig.savefig(path_png, dpi=100)
-        plt.close(fig)
-        return [path_png]
+        title = f"{battery}: tool paths to goals (x)"
+        return [reach_paths_figure(path_png, title, episodes, summary, views, obstacles, size=(11, 4.8))]
 
     # ------------------------------------------------------------------------------------- helpers
 

@@ -65,6 +65,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from abstractor import registry as reg
 from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
+from abstractor.contracts.kit import SegmentBank, action_rate_l2
 from abstractor.contracts.task import (
     Battery,
     Task,
@@ -288,17 +289,7 @@ class PlanarGoalReach(Task):
                 f"{float(speed.min()):.2f} m/s); draw more references or raise max_start_speed"
             )
         self.slow = [segments[int(k)] for k in slow]
-        dev = self.device
-        self.seg_z = torch.stack([s.z[: self.h] for s in self.slow]).double().to(dev)
-        self.seg_a = torch.stack([s.a[: self.h] for s in self.slow]).double().to(dev)
-        self.seg_derived = {
-            name: torch.stack([s.derived[name][self.h - 1] for s in self.slow]).double().to(dev)
-            for name in layout.derived
-        }
-        self.seg_regime = torch.tensor([layout.regimes.index(s.regime) for s in self.slow], device=dev)
-        self.seg_seed = torch.tensor([s.seed for s in self.slow], dtype=torch.long, device=dev)
-        commands = [s.commands for s in self.slow]
-        self.commands = [c for c in commands if c is not None] if all(c is not None for c in commands) else []
+        self.bank = SegmentBank.build(self.slow, layout, "planar_goal_reach", self.device, min_history=1)
 
     def _draw_polar(self, n: int, generator: torch.Generator) -> torch.Tensor:
         """(distance, bearing) of `n` goals. Shape: (n, 2), float64."""
@@ -332,7 +323,7 @@ class PlanarGoalReach(Task):
             pick = torch.randint(len(self.slow), (len(ids),), generator=self.generator)
             seg = pick.to(self.device)
             polar = self._draw_polar(len(ids), self.generator)
-        start = self.seg_derived[p.pose][seg][:, self.pose_columns]  # (n, 3)
+        start = self.bank.derived[p.pose][seg][:, self.pose_columns]  # (n, 3)
         self.start[ids] = start
         self.waypoint[ids] = 0
         self.reached[ids] = 0
@@ -340,21 +331,14 @@ class PlanarGoalReach(Task):
         self.hit[ids] = False
         self.step_count[ids] = 0
         self.goal[ids] = self._goal_of(start, polar, torch.zeros_like(ids))
-        applied = self.seg_a[seg, max(self.h - 2, 0)].float()
+        applied = self.bank.a[seg, max(self.h - 2, 0)].float()
         self.action[ids] = applied
         self.previous_action[ids] = applied
         d = torch.hypot(*(self.goal[ids] - start[:, :2]).T)
         self.distance[ids] = d
         self.previous_distance[ids] = d
         self.polar[ids] = polar
-        return WarmStart(
-            z=self.seg_z[seg],
-            a=self.seg_a[seg],
-            regime=self.seg_regime[seg],
-            derived={name: values[seg] for name, values in self.seg_derived.items()},
-            seed=self.seg_seed[seg],
-            commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
-        )
+        return self.bank.warm_start(seg)
 
     def _goal_of(self, start: torch.Tensor, polar: torch.Tensor, waypoint: torch.Tensor) -> torch.Tensor:
         """World-frame goals: the random goal, or waypoint `waypoint` of the course, seen from `start`."""
@@ -467,7 +451,7 @@ class PlanarGoalReach(Task):
         z = provider.z.to(self.device, torch.float64)
         r = p.progress_weight * (self.previous_distance - self.distance)
         r = r - p.heading_weight * self.heading_error.abs()
-        r = r - p.action_rate_weight * ((self.action - self.previous_action) ** 2).sum(dim=1).double()
+        r = r - p.action_rate_weight * action_rate_l2(self.action, self.previous_action).double()
         if self.pedal_columns:
             throttle, braking = (self.action[:, j].double() for j in self.pedal_columns)
             r = r - p.pedal_weight * throttle * braking

@@ -64,6 +64,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from abstractor import registry as reg
 from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
+from abstractor.contracts.kit import action_rate_l2
 from abstractor.contracts.task import (
     Task,
     TaskParams,
@@ -238,11 +239,6 @@ def pose_tracking_exp(
 def normalized_mse(delta: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
     """mean_j (Δ_j / σ_j)². delta: (n, k), std: (k,). Shape: (n,)."""
     return ((delta / std) ** 2).mean(dim=1)
-
-
-def action_rate_l2(action: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
-    """‖a_t − a_{t−1}‖². Shapes: (n, m) → (n,)."""
-    return ((action - previous) ** 2).sum(dim=1)
 
 
 def throttle_brake_product(throttle: torch.Tensor, braking: torch.Tensor) -> torch.Tensor:

@@ -46,8 +46,20 @@ import torch
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from abstractor import registry as reg
-from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
+from abstractor.contracts.env import Layout, Provider, Segment, WarmStart
 from abstractor.contracts.kinematics import tree_from_file
+from abstractor.contracts.kit import (
+    SegmentBank,
+    action_rate_l2,
+    env_generators,
+    exp_kernel,
+    finite_or_zero,
+    nonfinite_rows,
+    per_regime_summary,
+    reach_episode_summary,
+    reach_paths_figure,
+    rejection_sample,
+)
 from abstractor.contracts.task import Battery, Task, TaskParams
 from abstractor.errors import UsageError
 from abstractor_reacher.model import JOINTS, LINK0, LINK1, TIP_BODY
@@ -138,12 +150,6 @@ class ReacherReachParams(TaskParams):
         return self
 
 
-def _seed_of(seed: int, env: int) -> int:
-    """A 63-bit seed for env `env` of battery seed `seed`."""
-    state = np.random.SeedSequence([seed & 0xFFFFFFFF, env]).generate_state(2, np.uint64)
-    return int(state[0] >> np.uint64(1))
-
-
 @reg.tasks.register("reacher_reach", params=ReacherReachParams)
 class ReacherReach(Task):
     """Reach a goal point with the reacher's fingertip and hold it there, with motor torques.
@@ -203,59 +209,34 @@ class ReacherReach(Task):
         self._evaluation_goals: torch.Tensor | None = None
 
     def _load_segments(self, segments: Sequence[Segment]) -> None:
-        self.h = h = check_segments(segments, self.layout, "reacher_reach", min_history=2)
-        dev = self.device
-        self.ref_z = torch.stack([s.z[:h] for s in segments]).double().to(dev)
-        self.ref_a = torch.stack([s.a[:h] for s in segments]).double().to(dev)
-        self.ref_derived = {
-            name: torch.stack([s.derived[name][h - 1] for s in segments]).double().to(dev)
-            for name in self.layout.derived
-        }
-        self.segment_regime = torch.tensor(
-            [self.layout.regimes.index(s.regime) for s in segments], device=dev
-        )
-        self.segment_seed = torch.tensor([s.seed for s in segments], dtype=torch.long, device=dev)
-        commands = [s.commands for s in segments]
-        self.commands = [c for c in commands if c is not None] if all(c is not None for c in commands) else []
-        start_q = self.ref_z[:, h - 1][:, self.q_columns].float().cpu()
+        self.bank = SegmentBank.build(segments, self.layout, "reacher_reach", self.device)
+        start_q = self.bank.start_state()[:, self.q_columns].cpu()
         #: The fingertip at each segment's start state, by FK (m). Shape: (S, 2).
-        self.start_tip = self.kinematics(start_q.double()).translation[:, 0, :2].float().to(dev)
+        self.start_tip = self.kinematics(start_q).translation[:, 0, :2].float().to(self.device)
 
     # ------------------------------------------------------------------------------------ goals
 
     def _draw_goals(self, seg: torch.Tensor, generators: Sequence[torch.Generator]) -> torch.Tensor:
         """One goal per env starting from segments `seg` (shape (n,)), by rejection sampling; (n, 2)."""
         p = self.params
-        n = len(seg)
         start = self.start_tip[seg].cpu()
         low, high = p.goal_radius
-        goals = torch.zeros(n, 2)
-        todo = torch.ones(n, dtype=torch.bool)
-        for _ in range(MAX_ROUNDS):
-            rows = todo.nonzero().flatten()
-            if len(generators) == 1:
-                u = torch.rand(len(rows), CANDIDATES, 2, generator=generators[0])
-            else:
-                u = torch.stack([torch.rand(CANDIDATES, 2, generator=generators[int(r)]) for r in rows])
-            radius = torch.sqrt(low**2 + u[..., 0] * (high**2 - low**2))
+
+        def propose(rows: torch.Tensor, u: torch.Tensor) -> dict[str, torch.Tensor]:
+            radius = torch.sqrt(low**2 + u[..., 0] * (high**2 - low**2))  # uniform over the annulus
             angle = (2 * u[..., 1] - 1) * math.pi
-            points = torch.stack([radius * torch.cos(angle), radius * torch.sin(angle)], dim=-1)
-            ok = torch.linalg.vector_norm(points - start[rows, None], dim=-1) >= p.goal_min_distance
-            found = ok.any(dim=1)
-            first = ok.float().argmax(dim=1)
-            goals[rows[found]] = points[found, first[found]]
-            todo[rows[found]] = False
-            if not todo.any():
-                return goals.to(self.device)
-        raise UsageError(f"reacher_reach found no goal for {int(todo.sum())} envs; widen goal_radius")
+            return {"goal": torch.stack([radius * torch.cos(angle), radius * torch.sin(angle)], dim=-1)}
+
+        def accept(rows: torch.Tensor, c: dict[str, torch.Tensor]) -> torch.Tensor:
+            return torch.linalg.vector_norm(c["goal"] - start[rows, None], dim=-1) >= p.goal_min_distance
+
+        drawn = rejection_sample(len(seg), propose, accept, generators, 2, CANDIDATES, MAX_ROUNDS, "goal")
+        return drawn["goal"].to(self.device)
 
     def _evaluation_goal_table(self) -> torch.Tensor:
         if self._evaluation_goals is None:
-            seg = torch.arange(self.num_envs) % len(self.segments)
-            generators = [
-                torch.Generator().manual_seed(_seed_of(self.params.seed, i)) for i in range(len(seg))
-            ]
-            self._evaluation_goals = self._draw_goals(seg.to(self.device), generators)
+            seg = torch.arange(self.num_envs, device=self.device) % len(self.segments)
+            self._evaluation_goals = self._draw_goals(seg, env_generators(self.params.seed, self.num_envs))
         return self._evaluation_goals
 
     # ------------------------------------------------------------------------------------ contract
@@ -272,7 +253,7 @@ class ReacherReach(Task):
             seg = ids % len(self.segments)
             self.goal[ids] = self._evaluation_goal_table()[ids]
         else:
-            seg = torch.randint(len(self.segments), (len(ids),), generator=self.generator).to(self.device)
+            seg = self.bank.draw(len(ids), self.generator)
             self.goal[ids] = self._draw_goals(seg, [self.generator])
         self.segment[ids] = seg
         self.step_count[ids] = 0
@@ -280,14 +261,7 @@ class ReacherReach(Task):
         self.previous[ids] = 0.0
         self.distance[ids] = torch.linalg.vector_norm(self.goal[ids] - self.start_tip[seg], dim=1)
         self.progress[ids] = 0.0
-        return WarmStart(
-            z=self.ref_z[seg],
-            a=self.ref_a[seg],
-            regime=self.segment_regime[seg],
-            derived={name: values[seg] for name, values in self.ref_derived.items()},
-            seed=self.segment_seed[seg],
-            commands=[self.commands[k] for k in seg.tolist()] if self.commands else [],
-        )
+        return self.bank.warm_start(seg)
 
     def process_action(self, raw: torch.Tensor) -> torch.Tensor:
         """u = max_ctrl·tanh(raw), in the layout's action order. (num_envs, joints) → (num_envs, n_action)."""
@@ -308,16 +282,17 @@ class ReacherReach(Task):
     def reward(self, provider: Provider) -> torch.Tensor:
         """Distance exp, progress, control and action-rate penalties. Shape: (num_envs,)."""
         p = self.params
-        r = torch.exp(-self.distance / p.distance_scale) + p.progress_weight * self.progress
+        r = exp_kernel(self.distance, p.distance_scale) + p.progress_weight * self.progress
         r = r - p.ctrl_weight * (self.action**2).sum(dim=1)
-        r = r - p.action_rate_weight * ((self.action - self.previous) ** 2).sum(dim=1)
+        r = r - p.action_rate_weight * action_rate_l2(self.action, self.previous)
         return r  # TaskEnv counts a non-finite reward and replaces it by 0
 
     def terminated(self, provider: Provider) -> torch.Tensor:
         """A non-finite state or tip, or a joint faster than `max_speed`."""
         z = provider.z.to(self.device, torch.float32)
-        done = ~torch.isfinite(z).all(dim=1) | ~torch.isfinite(self._tip(provider)).all(dim=1)
-        return done | (z[:, self.qd_columns].abs() > self.params.max_speed).any(dim=1)
+        return nonfinite_rows(z, self._tip(provider)) | (
+            z[:, self.qd_columns].abs() > self.params.max_speed
+        ).any(dim=1)
 
     def truncated(self) -> torch.Tensor:
         """`max_steps` policy steps have passed. Shape: (num_envs,)."""
@@ -345,8 +320,7 @@ class ReacherReach(Task):
             (self.goal - tip) / p.error_scale,
             self.action,
         ]
-        obs = torch.cat(parts, dim=1)
-        return torch.where(torch.isfinite(obs), obs, torch.zeros_like(obs))
+        return finite_or_zero(torch.cat(parts, dim=1))
 
     # ------------------------------------------------------------------------------------ transfer
 
@@ -376,77 +350,41 @@ class ReacherReach(Task):
     def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
         """Success (ending within `success_radius`), reached, distances, time to reach, final speed,
         joint-limit steps, the tip path and the goal."""
-        p = self.params
-        distance = trace["distance"]
-        steps = len(distance) - 1
-        within = np.flatnonzero(distance[1:] < p.success_radius)
+        distance, radius = trace["distance"], self.params.success_radius
         path = np.stack([trace[f"tip_{a}"] for a in OUTPUTS], axis=1)
+        goal = [trace[f"goal_{a}"][0] for a in OUTPUTS]
         return {
             "status": status,
-            "steps": steps,
-            "success": bool(status == "completed" and distance[-1] < p.success_radius),
-            "reached": bool(len(within)),
-            "final_distance": float(distance[-1]),
-            "closest_distance": float(distance[1:].min() if steps else distance[0]),
-            "time_to_reach_s": float((within[0] + 1) * self.dt * self.action_repeat) if len(within) else None,
+            "success": bool(status == "completed" and distance[-1] < radius),
+            **reach_episode_summary(distance, radius, self.dt * self.action_repeat, path, goal),
             "final_speed": float(trace["speed"][-1]),
             "limit_steps": int((trace["limit"][1:] > 0).sum()) if "limit" in trace else 0,
-            "path": path.tolist(),
-            "goal": [float(trace[f"goal_{a}"][0]) for a in OUTPUTS],
         }
 
     def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
         """Per regime: goals, successes and rate, reached, medians of final / closest distance, time to
         reach and final speed, and the joint-limit steps."""
-        out: dict[str, dict[str, float]] = {}
-        for regime in dict.fromkeys(e["regime"] for e in episodes):
-            rows = [e for e in episodes if e["regime"] == regime]
-            times = [r["time_to_reach_s"] for r in rows if r["time_to_reach_s"] is not None]
-            successes = sum(bool(r["success"]) for r in rows)
-            out[regime] = {
-                "goals": len(rows),
-                "successes": successes,
-                "success_rate": successes / len(rows),
-                "reached": sum(bool(r["reached"]) for r in rows),
-                "median_final_distance": float(np.median([r["final_distance"] for r in rows])),
-                "median_closest_distance": float(np.median([r["closest_distance"] for r in rows])),
-                "median_time_to_reach_s": float(np.median(times)) if times else math.nan,
-                "median_final_speed": float(np.median([r["final_speed"] for r in rows])),
-                "limit_steps": sum(r["limit_steps"] for r in rows),
-            }
-        return out
+        medians = ("final_distance", "closest_distance", "time_to_reach_s", "final_speed")
+        return per_regime_summary(episodes, medians=medians, sums=("limit_steps",), counts=("reached",))
 
     @classmethod
     def figures(
         cls, battery: str, episodes: list[dict[str, Any]], summary: dict[str, dict[str, float]], out: Path
     ) -> list[Path]:
         """Fingertip paths in the plane with their goals (x); success green, failure red; the reach circle."""
-        import matplotlib
-
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(5.5, 5.5))
-        ax.add_patch(plt.Circle((0, 0), LINK0 + LINK1, fill=False, color="0.6", linestyle="--"))
-        ax.plot(0, 0, "s", color="0.3", markersize=5)
-        for e in episodes:
-            path, goal = np.asarray(e["path"]).reshape(-1, 2), np.asarray(e["goal"])
-            color = "tab:green" if e["success"] else "tab:red"
-            ax.plot(path[:, 0], path[:, 1], color=color, linewidth=0.8, alpha=0.6)
-            ax.plot(path[:1, 0], path[:1, 1], "o", color="0.4", markersize=2.5)
-            ax.plot(goal[0], goal[1], "x", color=color, markersize=6)
-        rate = ", ".join(f"{r}: {int(s['successes'])}/{int(s['goals'])}" for r, s in summary.items())
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_aspect("equal")
-        ax.set_xlim(-0.25, 0.25)
-        ax.set_ylim(-0.25, 0.25)
-        ax.set_title(f"{battery}: fingertip paths to goals (x); {rate}")
-        fig.tight_layout()
+        def workspace(axes: Sequence[Any]) -> None:
+            axes[0].add_patch(plt.Circle((0, 0), LINK0 + LINK1, fill=False, color="0.6", linestyle="--"))
+            axes[0].plot(0, 0, "s", color="0.3", markersize=5)
+            axes[0].set_xlim(-0.25, 0.25)
+            axes[0].set_ylim(-0.25, 0.25)
+
         path_png = Path(out) / f"{battery}_reacher_paths.png"
-        fig.savefig(path_png, dpi=100)
-        plt.close(fig)
-        return [path_png]
+        title = f"{battery}: fingertip paths to goals (x)"
+        return [
+            reach_paths_figure(path_png, title, episodes, summary, [(0, 1, "", "x (m),y (m)")], workspace)
+        ]
 
     # ------------------------------------------------------------------------------------- helpers
 
