@@ -18,6 +18,7 @@ from abstractor.testing import (
 )
 from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
 from plugins.tracked.arm import LOWER, UPPER
+from plugins.tracked.kinematics import shield_params
 from tests.fixtures.toy_plugins import CartBackend, CartParams, CartSim
 
 
@@ -83,6 +84,7 @@ class _ReturnsRejected(FkBoxClearance):
 
 class _BrokenShieldContract(ShieldContract):
     plugin_name = "toy.returns_rejected"
+    params = shield_params()
     low, high = tuple(LOWER), tuple(UPPER)
 
 
