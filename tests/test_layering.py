@@ -32,11 +32,11 @@ def test_no_plugin_imports_the_env_or_report_layer() -> None:
 
 
 ROBOT_PACKAGES = ("plugins.tracked", "plugins.vehicle")
-GENERIC = ("tasks", "shields", "derived", "models", "learners")
+GENERIC = ("tasks", "shields", "derived", "models", "learners", "excitation")
 
 
 def test_no_generic_plugin_imports_a_robot_package() -> None:
-    """Tasks, shields, derived outputs, models and learners take their robot from the spec (a model file,
+    """Tasks, shields, derived outputs, models, learners and generic excitations take their robot from the spec (a model file,
     channel names, params), never from a robot's package."""
     files = sorted(path for folder in GENERIC for path in (ROOT / "plugins" / folder).rglob("*.py"))
     assert len(files) >= 10

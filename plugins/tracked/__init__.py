@@ -1,3 +1,4 @@
-"""M113-class tracked vehicle with a 4-DOF arm (`mujoco.tracked`)."""
+"""M113-class tracked vehicle with a 4-DOF arm: the backend `mujoco.tracked` and its excitations
+`tracked_maneuvers` and `arm_targets`."""
 
-from plugins.tracked import backend  # noqa: F401
+from plugins.tracked import arm_targets, backend, maneuvers  # noqa: F401

@@ -13,10 +13,10 @@ from abstractor.contracts.backend import Signal, SignalCatalog
 from abstractor.contracts.excitation import Excitation, Maneuver
 from abstractor.errors import UsageError
 from abstractor.testing import ExcitationContract
-from plugins.excitation.arm_targets import ArmTargetsParams
-from plugins.excitation.tracked_maneuvers import FAMILY_NAMES, TrackedManeuversParams
 from plugins.tracked import arm
+from plugins.tracked.arm_targets import ArmTargetsParams
 from plugins.tracked.backend import CATALOG, COMMANDS, StepInfo, TrackedBackend, TrackedParams, TrackedRegime
+from plugins.tracked.maneuvers import FAMILY_NAMES, TrackedManeuversParams
 
 DT = 0.02
 DRIVER = ("driver.steering", "driver.throttle", "driver.braking")

@@ -21,8 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from abstractor import registry as reg
 from abstractor.contracts.backend import SignalCatalog
-from abstractor.contracts.excitation import Excitation, Maneuver
-from plugins.excitation.commands import command_matrix, rate_limit, require_driver
+from abstractor.contracts.excitation import Excitation, Maneuver, command_matrix, rate_limit, require_driver
 from plugins.tracked import arm
 
 FAMILY_NAMES = (

@@ -20,9 +20,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from abstractor import registry as reg
 from abstractor.contracts.backend import SignalCatalog
-from abstractor.contracts.excitation import Excitation, Maneuver
+from abstractor.contracts.excitation import Excitation, Maneuver, command_matrix
 from abstractor.errors import UsageError
-from plugins.excitation.commands import command_matrix
 from plugins.tracked import arm
 
 FAMILY = "targets"
