@@ -20,6 +20,12 @@ name and renamed, so none is left half-written.
 The second form copies an ``abstractor bench SPEC --json BENCH_JSON`` output to
 ``<out>/<spec name>/bench.json`` with provenance.
 
+    python scripts/record_results.py SPEC [-p PROFILE] --evaluate EVAL_JSON
+
+copies an ``abstractor evaluate SPEC --json EVAL_JSON`` output of the spec's current NRD (the
+one-step loss, the teacher-forced one-step position RMSE of the trajectory's derived entry, the
+open-loop err/dist per regime) to ``<out>/<spec name>/<profile>/evaluate.json`` with provenance.
+
     python scripts/record_results.py SPEC [-p PROFILE] --refine [-o learner.params.seed=N]
 
 The third form records the finished rounds of ``abstractor refine SPEC`` and of its ``--control`` run
@@ -296,6 +302,30 @@ def record_bench(spec_path: str, profile: str | None, bench: Path, out: Path, ar
     return [target]
 
 
+def record_evaluate(
+    spec_path: str, profile: str | None, evaluation: Path, out: Path, argv: list[str]
+) -> list[Path]:
+    """Copy an ``abstractor evaluate --json`` output of `spec_path`'s current NRD to ``<out>/<name>/<profile>/evaluate.json``."""
+    from abstractor.dynamics.train import train_key
+
+    spec = load_spec(spec_path, profile)
+    options = [spec_path, *(["-p", profile] if profile else [])]
+    if not evaluation.is_file():
+        raise RecordError(
+            f"{evaluation} does not exist; run `abstractor evaluate {shlex.join(options)} --json {evaluation}` first"
+        )
+    data = _read(evaluation)
+    key = train_key(spec)
+    if f"nrd-{key}" not in str(data.get("checkpoint", "")):
+        raise RecordError(
+            f"{evaluation} evaluates {data.get('checkpoint')}, not the current NRD nrd-{key} of {spec_path}"
+        )
+    command = "abstractor evaluate " + shlex.join([*options, "--json", str(evaluation)])
+    target = out / spec.name / profile_name(profile) / "evaluate.json"
+    write_all({target: {"provenance": provenance(spec, spec_path, profile, command, argv), **data}})
+    return [target]
+
+
 def learner_seed(spec: AbstractionSpec) -> int:
     """The PPO seed of `spec`: its learner plugin's validated ``seed`` param (0 without one)."""
     from abstractor import registry as reg
@@ -368,6 +398,9 @@ def main(argv: list[str] | None = None) -> int:
         "--bench", type=Path, default=None, help="record this `abstractor bench --json` output instead"
     )
     parser.add_argument(
+        "--evaluate", type=Path, default=None, help="record this `abstractor evaluate --json` output instead"
+    )
+    parser.add_argument(
         "--refine", action="store_true", help="record the spec's `abstractor refine` rounds (and --control's)"
     )
     parser.add_argument("-o", "--override", action="append", default=[],
@@ -378,6 +411,8 @@ def main(argv: list[str] | None = None) -> int:
             raise RecordError("-o is only for --refine (learner.params.seed=N)")
         if args.refine:
             written = record_refine(args.spec, args.profile, args.override, args.runs, args.out, argv)
+        elif args.evaluate is not None:
+            written = record_evaluate(args.spec, args.profile, args.evaluate, args.out, argv)
         elif args.bench is not None:
             written = record_bench(args.spec, args.profile, args.bench, args.out, argv)
         else:

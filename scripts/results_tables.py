@@ -358,7 +358,29 @@ def arm_nrd(results: Results) -> list[str]:
         "paper err/dist",
     ]
     rows, missing = _nrd_rows(results, "arm", at, 7)
-    return _compose(header, rows, missing)
+    return _compose(header, rows, missing, one_step_lines(results, "arm", paper.get("one_step_ee_rmse_m")))
+
+
+def one_step_lines(results: Results, spec: str, paper_m: float | None = None) -> list[str]:
+    """Per recorded profile, the teacher-forced one-step position RMSE of `abstractor evaluate` (mm)."""
+    lines = []
+    for profile in results.profiles:
+        data = results.run(spec, profile, "evaluate")
+        own = next(
+            iter(((data or {}).get("results") or {}).values()), {}
+        )  # the spec's own evaluation episodes
+        values = {
+            r: row["one_step_position_rmse"]
+            for r, row in own.items()
+            if _finite(row.get("one_step_position_rmse"))
+        }
+        if values:
+            shown = ", ".join(f"{r} {1000 * v:.2f} mm" for r, v in values.items())
+            paper = f" (paper: {1000 * paper_m:.1f} mm)" if _finite(paper_m) else ""
+            lines.append(
+                f"One-step end-effector RMSE, teacher-forced on the spec's evaluation episodes ({profile}): {shown}{paper}."
+            )
+    return lines
 
 
 def tracked_transfer(results: Results) -> list[str]:

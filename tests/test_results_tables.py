@@ -191,3 +191,38 @@ def test_repository_readme_matches_its_results() -> None:
     done = subprocess.run([sys.executable, "scripts/results_tables.py", "--check"], cwd=ROOT,
                           capture_output=True, text=True)  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_an_evaluation_is_recorded_and_the_one_step_rmse_rendered(
+    runs: Path, recorded: Path, tmp_path: Path
+) -> None:
+    evaluation = tmp_path / "evaluate.json"
+    args = ["evaluate", str(ROOT / SPEC), "-p", "smoke", "--runs-dir", str(runs), "--json", str(evaluation)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert record.main([SPEC, "-p", "smoke", "--evaluate", str(evaluation), "--out", str(recorded)]) == 0
+    saved = json.loads((recorded / "hmmwv" / "smoke" / "evaluate.json").read_text())
+    assert (
+        saved["provenance"]["command"] == f"abstractor evaluate specs/hmmwv.yaml -p smoke --json {evaluation}"
+    )
+    rows = next(iter(saved["results"].values()))
+    assert rows["flat"]["one_step_position_rmse"] > 0
+    # Another NRD's evaluation is refused, naming the current one; nothing is written.
+    stale = tmp_path / "stale.json"
+    stale.write_text(
+        json.dumps({**saved, "checkpoint": "runs/hmmwv/nrd-0000000000000000/epoch-0001.safetensors"})
+    )
+    assert record.main([SPEC, "-p", "smoke", "--evaluate", str(stale), "--out", str(tmp_path / "other")]) == 1
+    assert not (tmp_path / "other").exists()
+    # The arm's NRD block shows the line (the HMMWV files stand in for the arm's here).
+    (recorded / "arm" / "smoke").mkdir(parents=True)
+    for name in ("evaluate.json", "nrd.json"):
+        shutil.copy(recorded / "hmmwv" / "smoke" / name, recorded / "arm" / "smoke" / name)
+    readme = tmp_path / "README.md"
+    readme.write_text("# a README\n\n<!-- results: arm-nrd -->\n<!-- /results: arm-nrd -->\n")
+    assert _tables(readme, recorded) == 0
+    body = readme.read_text().split("<!-- results: arm-nrd -->\n")[1].split("<!-- /results: arm-nrd -->")[0]
+    assert (
+        "One-step end-effector RMSE, teacher-forced on the spec's evaluation episodes (smoke): flat " in body
+    )
+    assert "(paper: 1.2 mm)." in body
