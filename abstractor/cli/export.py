@@ -48,7 +48,7 @@ def export_command(
 
 
 def _check(folder: Path, runs_dir: Path | None) -> None:
-    from abstractor.export import check
+    from abstractor.export_check import check
 
     rows = check(folder, runs_dir)
     table = Table(title=f"export check ({folder})")
