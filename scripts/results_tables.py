@@ -358,7 +358,37 @@ def arm_nrd(results: Results) -> list[str]:
         "paper err/dist",
     ]
     rows, missing = _nrd_rows(results, "arm", at, 7)
+    if not rows:  # no full run recorded: the NRD's own evaluation, when it is
+        rows = _evaluate_rows(results, "arm", at)
     return _compose(header, rows, missing, one_step_lines(results, "arm", paper.get("one_step_ee_rmse_m")))
+
+
+def _evaluate_rows(
+    results: Results, spec: str, paper_value: Callable[[str, str], tuple[str, ...]]
+) -> list[list[str]]:
+    """Rows like `_nrd_rows`' from ``evaluate.json`` (`record_results.py --evaluate`): the selected
+    checkpoint on the spec's evaluation episodes."""
+    rows = []
+    for profile in results.profiles:
+        data = results.run(spec, profile, "evaluate") or {}
+        own = next(iter((data.get("results") or {}).values()), {})
+        match = re.search(r"epoch-(\d+)", str(data.get("checkpoint", "")))
+        epoch = f"{int(match[1]) + 1} (evaluated)" if match else DASH
+        for regime in regimes(own):
+            errs, rmses = own[regime].get("err_per_distance") or {}, own[regime].get("traj_rmse") or {}
+            for h in sorted(errs, key=float):
+                rows.append(
+                    [
+                        profile,
+                        epoch,
+                        regime,
+                        _horizon(h),
+                        pct(errs[h]),
+                        num(rmses.get(h)),
+                        *paper_value(regime, h),
+                    ]
+                )
+    return rows
 
 
 def one_step_lines(results: Results, spec: str, paper_m: float | None = None) -> list[str]:
