@@ -13,18 +13,16 @@ from rich.table import Table
 
 from abstractor.cli.common import console, handles_errors
 from abstractor.errors import UsageError
-from abstractor.inventory import (
+from abstractor.inspection import (
     PRESSED,
     DatasetSummary,
     classify,
     dataset_figures,
-    human_age,
-    human_size,
     inspect_dataset,
     inspect_run_folder,
     inspect_stage,
-    write_json,
 )
+from abstractor.inventory import human_age, human_size, write_json
 
 ROUND_SHOWN = 3
 """Significant digits of the numbers in the tables."""
@@ -156,7 +154,7 @@ def _pairs(title: str, data: Any, skip: tuple[str, ...] = ()) -> Table:
 
 
 def show_stage(data: dict[str, Any]) -> None:
-    """A stage directory's files and its key metrics (`abstractor.inventory.stage_metrics`)."""
+    """A stage directory's files and its key metrics (`abstractor.inspection.stage_metrics`)."""
     console.print(f"{data['path']}: stage {data['stage']}" + (f", key {data['key']}" if data["key"] else "")
                   + f", {data['size']}, modified {data['age']} ago", highlight=False)  # fmt: skip
     now = time.time()
