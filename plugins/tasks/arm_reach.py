@@ -60,6 +60,7 @@ fallback already is `hold`, `goals_project`; both share the summary columns.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -210,7 +211,7 @@ class ArmReachParams(TaskParams):
 
     def tool_tree(self) -> KinematicTree:
         """The forward kinematics of `tool_frame` (joints in the model's order, which is q's)."""
-        return tree_from_file(self.model, [self.tool_frame])
+        return _tool_tree(self.model, self.tool_frame)
 
     def limits(self) -> tuple[list[float], list[float]]:
         """The joint limits (rad): `lower` and `upper`, or the model's where they are not given."""
@@ -242,6 +243,12 @@ class ArmReachParams(TaskParams):
             if any(lo + margin >= hi - margin for lo, hi in zip(lower, upper, strict=True)):
                 raise ValueError(f"{what} {margin} leaves no room inside the joint limits")
         return self
+
+
+@functools.cache
+def _tool_tree(model: str, frame: str) -> KinematicTree:
+    """One `KinematicTree` per (model, frame): validation, limits and the task share it."""
+    return tree_from_file(model, [frame])
 
 
 @reg.tasks.register("arm_reach", params=ArmReachParams)
