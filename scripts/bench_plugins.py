@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.shields.reference import CheckEverything
 from plugins.tracked import arm
 from plugins.tracked.backend import COMMANDS, TrackedBackend, TrackedParams, TrackedRegime
 from plugins.tracked.kinematics import arm_kinematics, shield_params
@@ -86,15 +87,27 @@ def arm_kinematics_call(envs: int, repeats: int) -> None:
 
 
 def fk_shield(envs: int, repeats: int) -> None:
-    """The shield's clearance and filter at `envs` configurations, float64 and float32."""
+    """The shield's clearance and filter at `envs` configurations, float64 and float32; then the `project`
+    fallback (the arm spec's) on proposals 0.3 rad off, against checking every candidate."""
     guard = FkBoxClearance(FkBoxClearanceParams.model_validate(shield_params()))
-    q = torch.tensor(np.random.default_rng(7).uniform(arm.LOWER, arm.UPPER, (envs, len(arm.JOINTS))))
+    rng = np.random.default_rng(7)
+    q = torch.tensor(rng.uniform(arm.LOWER, arm.UPPER, (envs, len(arm.JOINTS))))
     for dtype in (torch.float64, torch.float32):
         batch = q.to(dtype)
         clearance = best_of(repeats, lambda b=batch: guard.clearance(b))
         filtering = best_of(repeats, lambda b=batch: guard.filter(b, b + 0.05))
         print(f"fk_box_clearance at {envs} envs, {dtype}: clearance {clearance * 1e3:.1f} ms, filter "
               f"({guard.params.checks} checks) {filtering * 1e3:.1f} ms (filter/clearance {filtering / clearance:.1f})")  # fmt: skip
+    params = FkBoxClearanceParams.model_validate(shield_params(fallback="project"))
+    current = q.float()
+    proposed = current + 0.3 * torch.tensor(rng.normal(size=current.shape), dtype=torch.float32)
+    rejected = int(guard.filter(current, proposed)[1].sum())
+    fast = best_of(repeats, lambda: FkBoxClearance(params).filter(current, proposed))
+    plain = best_of(repeats, lambda: CheckEverything(params).filter(current, proposed))
+    print(
+        f"fk_box_clearance project fallback at {envs} envs, float32, {rejected} rejected: filter "
+        f"{fast * 1e3:.1f} ms, checking every candidate {plain * 1e3:.1f} ms ({plain / fast:.2f}x)"
+    )
 
 
 def main() -> None:

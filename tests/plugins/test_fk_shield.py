@@ -16,13 +16,9 @@ import torch
 import plugins.shields  # noqa: F401  (registers `fk_box_clearance`)
 from abstractor import registry as reg
 from abstractor.spec import load_spec
-from plugins.shields.fk_clearance import (
-    FkBoxClearance,
-    FkBoxClearanceParams,
-    box_samples,
-    box_sdf,
-    edge_samples,
-)
+from plugins.shields.box_geometry import box_samples, box_sdf, edge_samples
+from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.shields.reference import CheckEverything
 from plugins.tracked import mjcf
 from plugins.tracked.arm import HOME, JOINTS, LINKS, LOWER, UPPER, adjacent_pairs, arm_only_xml
 from plugins.tracked.kinematics import LINK_NAMES, arm_kinematics, shield_params
@@ -480,6 +476,37 @@ def test_project_goes_at_least_as_far_as_slide_and_unsticks_a_stalled_arm() -> N
     assert int(stalled.sum()) > 0 and int((stalled & moved).sum()) > 0
     # Accepted proposals are untouched.
     torch.testing.assert_close(projected[~rejected], clipped[~rejected], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("fallback", ["hold", "slide", "project"])
+def test_the_filter_checks_fewer_configurations_and_answers_as_checking_all(fallback: str) -> None:
+    """The endpoint first, later fractions only where still clear, candidates in order of progress:
+    the same setpoints, bit for bit, as checking every fraction of every candidate."""
+    info = reg.shields.get("fk_box_clearance")
+    params = info.params.model_validate(shield_params(fallback=fallback))
+    fast, plain = FkBoxClearance(params), CheckEverything(params)
+    counted: list[int] = []
+    clearance = fast.clearance
+
+    def counting(setpoint: torch.Tensor) -> torch.Tensor:
+        counted.append(len(setpoint))
+        return clearance(setpoint)
+
+    fast.clearance = counting  # type: ignore[method-assign]
+    rng = np.random.default_rng(11)
+    for dtype in (torch.float64, torch.float32):
+        for scale in (0.05, 0.3, 1.0):
+            current = q64(*random_configurations(200, seed=int(scale * 100))).to(dtype)
+            current[:50] = q64(HOME)
+            proposed = current + torch.tensor(rng.normal(scale=scale, size=(200, 4)), dtype=dtype)
+            out, rejected = fast.filter(current, proposed)
+            expected, expected_rejected = plain.filter(current, proposed)
+            assert torch.equal(rejected, expected_rejected) and 0 < int(rejected.sum()) < 200
+            torch.testing.assert_close(out, expected, rtol=0, atol=0)
+    if fallback == "project":
+        # 6 filters × 200 rows × (5 fractions, plus 8 gradient probes and 14 candidates × 5 fractions per
+        # rejected row) if every one were checked; far fewer are.
+        assert sum(counted) < 0.5 * 6 * 200 * (5 + 0.5 * (8 + 14 * 5))
 
 
 def test_filter_is_batched_and_row_independent() -> None:
