@@ -16,12 +16,8 @@ from abstractor.env.nrd_provider import NRDProvider
 from abstractor.env.provider import WarmStart
 from abstractor.errors import UsageError
 from abstractor.spec import load_spec
-from plugins.models.transformer import (
-    SLOT_MAJOR_MAX,
-    CausalTransformer,
-    CausalTransformerParams,
-    TransformerStreamer,
-)
+from plugins.models.transformer import CausalTransformer, CausalTransformerParams
+from plugins.models.transformer_stream import SLOT_MAJOR_MAX, TransformerStreamer
 from tests.conftest import ROOT
 
 
