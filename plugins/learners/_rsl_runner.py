@@ -39,7 +39,7 @@ class Runner(OnPolicyRunner):
 
     Args:
         env: The rsl-rl vectorised environment.
-        train_cfg: The rsl-rl 5.x runner config (see `plugins.learners.rsl_rl_ppo.train_cfg`).
+        train_cfg: The rsl-rl 5.x runner config (see `plugins.learners.rsl_rl_config.train_cfg`).
         log_dir: Where TensorBoard logs and checkpoints go.
         device: Torch device of the policy and the rollout storage.
         meta: Plain-Python description of the run (params, observation layout), stored in every

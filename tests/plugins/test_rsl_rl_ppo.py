@@ -22,7 +22,8 @@ from tensordict import TensorDict
 from abstractor import registry as reg
 from abstractor.errors import UsageError
 from plugins.learners import rsl_rl_ppo
-from plugins.learners.rsl_rl_ppo import RslRlPPO, RslRlPPOParams, load_checkpoint, load_policy, train_cfg
+from plugins.learners.rsl_rl_config import RslRlPPOParams, train_cfg
+from plugins.learners.rsl_rl_ppo import RslRlPPO, load_checkpoint, load_policy
 
 SMALL: dict[str, Any] = {
     "iterations": 15,
