@@ -200,12 +200,14 @@ def spec_fields(model: type[BaseModel], prefix: str = "") -> Iterator[tuple[str,
 
 
 def spec_page() -> str:
-    from abstractor.spec.models import AbstractionSpec, PluginSection
+    from abstractor.spec.models import AbstractionSpec
+    from abstractor.spec.sections import PluginSection
 
     out = [
         "# Spec reference\n",
         GENERATED_NOTE + "\n",
-        "Every field of an abstraction spec, from the pydantic models in `abstractor/spec/models.py`. "
+        "Every field of an abstraction spec, from the pydantic models in `abstractor/spec/models.py` and "
+        "`abstractor/spec/sections.py`. "
         "Paths use `a.b` for a nested field, `a.*` for the entries of a mapping whose keys you choose "
         "(regime names, context variables, derived outputs, search groups) and `a[]` for the items of "
         "a list. The models are strict: an unknown key is an error (naming the closest known key) and "

@@ -37,7 +37,8 @@ from abstractor.search.space import compile_candidate
 from abstractor.search.study import counted, is_surplus, open_storage, requeue
 from abstractor.search.worker import Worker
 from abstractor.spec import SpecError, load_spec
-from abstractor.spec.models import LearnerSection, TransferMetric
+from abstractor.spec.models import TransferMetric
+from abstractor.spec.sections import LearnerSection
 from tests.conftest import ROOT
 
 SPEC = ROOT / "specs" / "hmmwv.yaml"

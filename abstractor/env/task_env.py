@@ -11,7 +11,7 @@ import torch
 from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import Task
 from abstractor.env.provider import Provider
-from abstractor.spec.models import Uncertainty
+from abstractor.spec.sections import Uncertainty
 
 
 class TaskEnv:

@@ -14,7 +14,8 @@ from pydantic import BaseModel, ValidationError
 from abstractor import registry as reg
 from abstractor.contracts.backend import Backend, SignalCatalog
 from abstractor.errors import UsageError, did_you_mean
-from abstractor.spec.models import AbstractionSpec, PluginSection, SignalChannel
+from abstractor.spec.models import AbstractionSpec
+from abstractor.spec.sections import PluginSection, SignalChannel
 from abstractor.spec.source import FieldPath, SourceTree, SpecError, SpecIssue
 
 if TYPE_CHECKING:  # torch-free at import: editors and pre-commit hooks read the schema without torch
