@@ -10,6 +10,7 @@ import torch
 from abstractor.contracts.backend import Backend, SignalCatalog, Simulation, StepInfo
 from abstractor.contracts.derived import Derived
 from abstractor.dynamics.projection import Projection
+from abstractor.env.derived_chain import step_derived
 from abstractor.env.provider import Layout, Provider, WarmStart
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
@@ -133,9 +134,9 @@ class BackendProvider(Provider):
         all_ids = torch.arange(self.num_envs)
         self.z.copy_(torch.from_numpy(self.signals[:, self.state_columns]))
         channels = torch.cat([self.z, action.detach().cpu().double()], dim=-1)
-        for name, (plugin, columns) in self.plugins.items():
-            integrated = plugin.step(channels[:, columns].to(self.derived[name].dtype))
-            self.derived[name].copy_(integrated)
+        dtypes = {name: buffer.dtype for name, buffer in self.derived.items()}
+        for name, value in step_derived(self.plugins, channels, dtypes).items():
+            self.derived[name].copy_(value)
         self._refresh(all_ids, None)
 
     def _stop(self, env: int, info: StepInfo) -> None:

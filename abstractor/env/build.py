@@ -12,6 +12,7 @@ from abstractor.contracts.derived import Derived
 from abstractor.contracts.shield import Shield
 from abstractor.contracts.task import Task, TaskParams
 from abstractor.dynamics.projection import Projection
+from abstractor.env.derived_chain import resolve_derived
 from abstractor.env.provider import Layout
 from abstractor.env.references import Segment
 from abstractor.errors import UsageError
@@ -20,14 +21,9 @@ from abstractor.spec import AbstractionSpec
 
 
 def derived_plugins(spec: AbstractionSpec, projection: Projection) -> dict[str, tuple[Derived, list[int]]]:
-    """Every derived entry: its plugin and the columns of its inputs in [state, action]."""
-    names = [*projection.state_names, *projection.action_names]
-    out = {}
-    for name, section in spec.derived.items():
-        info = reg.derived.get(section.plugin)
-        plugin: Derived = info.obj(validate_params(info.params, section.params), spec.sample_dt)
-        out[name] = (plugin, [names.index(section.inputs[k]) for k in plugin.inputs()])
-    return out
+    """Every derived entry: its plugin and the columns of its inputs in [state, action, earlier entries'
+    outputs] (`abstractor.env.derived_chain`)."""
+    return resolve_derived(spec.derived, [*projection.state_names, *projection.action_names], spec.sample_dt)
 
 
 def build_backend(spec: AbstractionSpec) -> Backend:

@@ -12,6 +12,7 @@ from abstractor.contracts.model import DynamicsModel
 from abstractor.dynamics.ensemble import Ensemble, EnsembleStreamer
 from abstractor.dynamics.projection import Normalization, Projection
 from abstractor.dynamics.streaming import Mode, make_streamer
+from abstractor.env.derived_chain import step_derived
 from abstractor.env.provider import Layout, Provider, WarmStart
 
 
@@ -140,8 +141,9 @@ class NRDProvider(Provider):
         # In place: rsl-rl steps under inference mode, so buffers must not be replaced.
         self.z.copy_(torch.where(bad[:, None], self.z, z_next))
         channels = torch.cat([self.z, action], dim=-1)
-        for name, (plugin, columns) in self.plugins.items():
-            self.derived[name].copy_(plugin.step(channels[:, columns].to(self.derived[name].dtype)))
+        dtypes = {name: buffer.dtype for name, buffer in self.derived.items()}
+        for name, value in step_derived(self.plugins, channels, dtypes).items():
+            self.derived[name].copy_(value)
 
     def signal(self, name: str) -> torch.Tensor | None:
         """ "nrd.disagreement": the ensemble members' spread at the last model step; None otherwise."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import os
 import zipfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,16 +20,14 @@ import torch
 
 from abstractor import registry as reg
 from abstractor.contracts.backend import Backend
-from abstractor.contracts.derived import Derived
 from abstractor.contracts.env import Segment, check_segments  # noqa: F401 - re-exported for tasks
 from abstractor.data.reader import Dataset
 from abstractor.dynamics.projection import Projection
+from abstractor.env.derived_chain import DerivedPlugins, integrate_all
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
 from abstractor.runs import KEY_LENGTH, canonical_json, run_dir
 from abstractor.spec import AbstractionSpec
-
-DerivedPlugins = Mapping[str, tuple[Derived, list[int]]]
 
 
 def recordings_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
@@ -89,18 +87,6 @@ def _store(path: Path, signals: np.ndarray) -> None:
     tmp = path.with_name(f"{path.stem}.tmp-{os.getpid()}.npz")
     np.savez(tmp, signals=signals)
     os.replace(tmp, path)
-
-
-def integrate_all(derived: DerivedPlugins, z: torch.Tensor, a: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Derived outputs along one recording, starting at zero. z: (T, n), a: (T, m)."""
-    channels = torch.cat([z, a], dim=-1).double()
-    out = {}
-    for name, (plugin, columns) in derived.items():
-        plugin.reset(torch.zeros(1, len(plugin.outputs()), dtype=torch.float64))
-        steps = [torch.zeros(len(plugin.outputs()), dtype=torch.float64)]
-        steps += [plugin.step(channels[t : t + 1, columns])[0] for t in range(1, len(z))]
-        out[name] = torch.stack(steps)
-    return out
 
 
 def segments_from_dataset(

@@ -3,7 +3,10 @@ forward kinematics of the joint angles in the state, from a URDF or MJCF file th
 
 Pinocchio reads the file once; `abstractor.contracts.kinematics.KinematicTree` evaluates the tree on
 batches in torch (any dtype, any device). The plugin's inputs are the model's joints in Pinocchio's
-order (minus those `fixed` holds at a value); the spec maps each to a state channel. Each point is a
+order (minus those `fixed` holds at a value); the spec maps each to a state channel. With
+`floating_base` the model's root moves: the inputs start with its world pose (``base.x`` … ``base.qz``),
+which the spec maps to the outputs of an earlier derived entry, e.g. `se3_pose` integrating the base's
+velocities (``base.x: pose.x`` and so on), and the points come out in the world frame. Each point is a
 frame of the model (a URDF link or an MJCF body; sites too, but see the Pinocchio gotcha in
 `abstractor.contracts.kinematics`) plus an offset in that frame. With one point its outputs are
 ``x, y, z`` (then ``qw, qx, qy, qz`` with `orientation`); with several, ``<point>.x`` and so on, in
@@ -38,6 +41,10 @@ from abstractor.contracts.kinematics import (
     rotation_to_quaternion,
 )
 from abstractor.errors import UsageError
+from plugins.derived.se3_pose import quat_multiply, quat_rotate
+
+BASE_INPUTS = ("base.x", "base.y", "base.z", "base.qw", "base.qx", "base.qy", "base.qz")
+"""The base pose inputs of a `floating_base` model, before its joints."""
 
 
 class PointParams(BaseModel):
@@ -72,6 +79,12 @@ class PinocchioFkParams(BaseModel):
     )
     fixed: dict[str, float] = Field(
         default_factory=dict, description="Joints held at a value (rad or m) instead of read from the state."
+    )
+    floating_base: bool = Field(
+        default=False,
+        description="The model's root is a moving base whose world pose comes first among the inputs "
+        "(``base.x, base.y, base.z, base.qw, base.qx, base.qy, base.qz``: position, then the world-from-base "
+        "quaternion, scalar first, e.g. an `se3_pose` entry's outputs); the points are then in the world frame.",
     )
 
     @field_validator("model")
@@ -111,7 +124,8 @@ class PinocchioFk(Derived):
             raise UsageError(
                 f"pinocchio_fk: fixed joints {unknown} are not joints of {params.model} ({', '.join(joints)})"
             )
-        self._inputs = tuple(name for name in joints if name not in params.fixed)
+        self._joints = tuple(name for name in joints if name not in params.fixed)
+        self._inputs = (*(BASE_INPUTS if params.floating_base else ()), *self._joints)
         self._fixed = [(joints.index(name), value) for name, value in params.fixed.items()]
         self._offsets = torch.tensor([point.offset for point in params.points.values()], dtype=torch.float64)
         components = ("x", "y", "z", *(("qw", "qx", "qy", "qz") if params.orientation else ()))
@@ -138,11 +152,11 @@ class PinocchioFk(Derived):
             )
 
     def configuration(self, z: torch.Tensor) -> torch.Tensor:
-        """The full joint vector in the model's order, the fixed joints filled in. z: (batch, n_inputs)."""
+        """The full joint vector in the model's order, the fixed joints filled in. z: the joint inputs (no base pose), (batch, n)."""
         if not self._fixed:
             return z
         q = torch.zeros(z.shape[0], len(self.tree.constants.joints), dtype=z.dtype, device=z.device)
-        free = [k for k, name in enumerate(self.tree.constants.joints) if name in self._inputs]
+        free = [k for k, name in enumerate(self.tree.constants.joints) if name in self._joints]
         q[:, free] = z
         for column, value in self._fixed:
             q[:, column] = value
@@ -152,7 +166,8 @@ class PinocchioFk(Derived):
         """The points of the configuration `z`.
 
         Args:
-            z: Joint values in the order of `inputs()` (rad or m). Shape: (batch, n_inputs).
+            z: The inputs in the order of `inputs()`: with `floating_base` the base pose (m, quaternion),
+                then the joint values (rad or m). Shape: (batch, n_inputs).
 
         Returns:
             The outputs, in `z`'s dtype and on its device. Shape: (batch, n_outputs).
@@ -161,10 +176,18 @@ class PinocchioFk(Derived):
             raise ValueError(
                 f"pinocchio_fk: z must have shape (batch, {len(self._inputs)}), got {tuple(z.shape)}"
             )
-        poses = self.tree(self.configuration(z))
-        positions = point_positions(poses, self._offsets)  # (batch, P, 3)
         params = self.params
         assert isinstance(params, PinocchioFkParams)
-        if params.orientation:
-            positions = torch.cat([positions, rotation_to_quaternion(poses.rotation)], dim=-1)
+        base = len(BASE_INPUTS) if params.floating_base else 0
+        poses = self.tree(self.configuration(z[:, base:]))
+        positions = point_positions(poses, self._offsets)  # (batch, P, 3), in the model's root frame
+        quaternions = rotation_to_quaternion(poses.rotation) if params.orientation else None
+        if params.floating_base:  # world = base pose ∘ root-frame pose
+            where, attitude = z[:, None, :3], z[:, None, 3:7]
+            attitude = attitude / torch.linalg.vector_norm(attitude, dim=-1, keepdim=True).clamp_min(1e-12)
+            positions = where + quat_rotate(attitude.expand(-1, positions.shape[1], -1), positions)
+            if quaternions is not None:
+                quaternions = quat_multiply(attitude.expand_as(quaternions), quaternions)
+        if quaternions is not None:
+            positions = torch.cat([positions, quaternions], dim=-1)
         return positions.reshape(z.shape[0], -1)
