@@ -18,7 +18,8 @@ import mujoco
 import numpy as np
 import torch
 
-from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.shields.fk_clearance import FkBoxClearance
+from plugins.shields.fk_clearance_params import FkBoxClearanceParams
 from plugins.shields.reference import CheckEverything
 from plugins.tracked import arm
 from plugins.tracked.backend import COMMANDS, TrackedBackend, TrackedParams, TrackedRegime

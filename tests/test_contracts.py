@@ -16,7 +16,8 @@ from abstractor.testing import (
     ShieldContract,
     contract_for,
 )
-from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.shields.fk_clearance import FkBoxClearance
+from plugins.shields.fk_clearance_params import FkBoxClearanceParams
 from plugins.tracked.arm import LOWER, UPPER
 from plugins.tracked.kinematics import shield_params
 from tests.fixtures.toy_plugins import CartBackend, CartParams, CartSim

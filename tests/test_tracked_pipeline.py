@@ -14,7 +14,8 @@ from abstractor.cli.main import app
 from abstractor.env.transfer import battery_shield, transfer_dir
 from abstractor.errors import UsageError
 from abstractor.spec import load_spec
-from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.shields.fk_clearance import FkBoxClearance
+from plugins.shields.fk_clearance_params import FkBoxClearanceParams
 from plugins.tracked.arm import LOWER, UPPER
 from tests.conftest import ROOT
 from tests.test_export import export_and_check

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import torch
 
-from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.shields.fk_clearance import FkBoxClearance
+from plugins.shields.fk_clearance_params import FkBoxClearanceParams
 
 
 class CheckEverything(FkBoxClearance):

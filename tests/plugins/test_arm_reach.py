@@ -28,7 +28,8 @@ from abstractor.env.transfer import run_battery
 from abstractor.errors import UsageError
 from abstractor.spec import load_spec
 from plugins.derived.pinocchio_fk import PinocchioFk, PinocchioFkParams
-from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.shields.fk_clearance import FkBoxClearance
+from plugins.shields.fk_clearance_params import FkBoxClearanceParams
 from plugins.tasks.arm_reach import ArmReach, ArmReachParams
 from plugins.tracked.arm import HOME, JOINTS, LOWER, TOOL_LINK, TOOL_POS, UPPER
 from plugins.tracked.kinematics import MODEL, arm_kinematics, shield_params, task_params

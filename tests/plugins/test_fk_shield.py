@@ -17,7 +17,8 @@ import plugins.shields  # noqa: F401  (registers `fk_box_clearance`)
 from abstractor import registry as reg
 from abstractor.spec import load_spec
 from plugins.shields.box_geometry import box_samples, box_sdf, edge_samples
-from plugins.shields.fk_clearance import FkBoxClearance, FkBoxClearanceParams
+from plugins.shields.fk_clearance import FkBoxClearance
+from plugins.shields.fk_clearance_params import FkBoxClearanceParams
 from plugins.shields.reference import CheckEverything
 from plugins.tracked import mjcf
 from plugins.tracked.arm import HOME, JOINTS, LINKS, LOWER, UPPER, adjacent_pairs, arm_only_xml
