@@ -18,16 +18,8 @@ import numpy as np
 import torch
 
 from abstractor.errors import UsageError
-from abstractor.export import (
-    FORMAT,
-    MANIFEST,
-    STEP_TOL,
-    STREAM_TOL,
-    NRDStep,
-    build,
-    sources,
-    streamed_reference,
-)
+from abstractor.export import FORMAT, MANIFEST, STEP_TOL, STREAM_TOL, build, sources
+from abstractor.export_graphs import NRDStep, streamed_reference
 from abstractor.runs import spec_hash
 
 

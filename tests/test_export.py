@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 from abstractor.cli.main import app
 from abstractor.dynamics.ensemble import Ensemble
 from abstractor.dynamics.projection import Normalization, Projection
-from abstractor.export import PhysicalNRD
 from abstractor.export_check import apply_processing, check
+from abstractor.export_graphs import PhysicalNRD
 from abstractor.runs import spec_hash
 from abstractor.spec import load_spec
 from plugins.models.transformer import CausalTransformer, CausalTransformerParams
