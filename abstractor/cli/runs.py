@@ -10,17 +10,9 @@ import typer
 from rich.table import Table
 
 from abstractor.cli.common import console, handles_errors
-from abstractor.inventory import (
-    Current,
-    StageDir,
-    current_dirs,
-    human_size,
-    remove_dirs,
-    scan,
-    stale_dirs,
-    write_json,
-)
+from abstractor.inventory import StageDir, human_size, remove_dirs, scan, write_json
 from abstractor.runs import DEFAULT_RUNS_DIR
+from abstractor.staleness import Current, current_dirs, stale_dirs
 
 app = typer.Typer(
     help="List the stage directories under a runs directory and remove those no spec points to.",
