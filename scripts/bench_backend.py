@@ -14,7 +14,7 @@ import argparse
 import tempfile
 import time
 
-from abstractor.bench import backend_steps
+from abstractor.bench_env import backend_steps
 from abstractor.data.collect import collect
 from abstractor.spec import load_spec
 

@@ -73,7 +73,7 @@ def level2(spec: AbstractionSpec, runs_dir: Path, progress: TrainProgress | None
 
 def step_cost(spec: AbstractionSpec, checkpoint: Path) -> tuple[float, int]:
     """Matmul FLOPs of one NRD step with a full history, as the learner steps it, and the parameter count."""
-    from abstractor.bench import step_flops
+    from abstractor.bench_model import step_flops
     from abstractor.dynamics.checkpoint import load_model
     from abstractor.dynamics.streaming import make_streamer
 
