@@ -226,6 +226,8 @@ class _CrossChecker:
                     )
 
     def check_derived(self, channels: set[str], catalog: SignalCatalog | None) -> None:
+        """Each entry's inputs name a state or action channel or an output of an earlier entry."""
+        sources = set(channels)  # grows by `<entry>.<output>` as the entries are read in order
         for name, section in self.spec.derived.items():
             path: FieldPath = ("derived", name)
             found = self.plugin("derived", section, path)
@@ -241,16 +243,18 @@ class _CrossChecker:
                         f"'{section.plugin}' has no input '{key}'{did_you_mean(key, needed)}"
                         f" (inputs: {', '.join(needed)})",
                     )
-                elif channel not in channels:
+                elif channel not in sources:
                     self.error(
                         (*path, "inputs", key),
-                        f"input '{key}' names no channel: '{channel}'{did_you_mean(channel, channels)}",
+                        f"input '{key}' names no channel and no output of an earlier derived entry: "
+                        f"'{channel}'{did_you_mean(channel, sources)}",
                     )
             for key in needed:
                 if key not in section.inputs:
                     self.error(
                         (*path, "inputs"), f"'{section.plugin}' needs input '{key}', which is not mapped"
                     )
+            sources |= {f"{name}.{output}" for output in plugin.outputs()}
 
     def check_task(self) -> None:
         """The task's params against the spec's channel and derived names (`Task.layout_problems`)."""

@@ -129,7 +129,8 @@ class DerivedSection(PluginSection):
 
     inputs: dict[str, str] = Field(
         default_factory=dict,
-        description="Maps each input the derived plugin needs to the name of a state or action channel.",
+        description="Maps each input the derived plugin needs to the name of a state or action channel, or to "
+        "`<entry>.<output>`: an output of a derived entry declared before this one (e.g. a floating base's pose).",
     )
     truth: dict[str, str] = Field(
         default_factory=dict,

@@ -6,6 +6,7 @@ with a free joint on its root body, floating without gravity.
 
 from __future__ import annotations
 
+from pathlib import Path
 from types import SimpleNamespace
 
 import mujoco
@@ -16,6 +17,7 @@ import torch
 from abstractor import registry as reg
 from abstractor.env.derived_chain import integrate_all, resolve_derived, step_derived
 from abstractor.errors import UsageError
+from abstractor.spec import load_spec
 from plugins.derived.pinocchio_fk import BASE_INPUTS, PinocchioFk, PinocchioFkParams
 from tests.conftest import ROOT
 
@@ -132,3 +134,21 @@ def test_an_input_from_a_later_or_unknown_entry_is_refused() -> None:
     with pytest.raises(UsageError, match=r"input 'base\.x' names 'pose\.x', neither a channel nor an output"):
         resolve_derived(reordered, [*VELOCITIES, *JOINTS], SAMPLE_DT)
     assert reg.derived.get("pinocchio_fk").params is PinocchioFkParams
+
+
+def test_a_spec_chains_an_se3_pose_into_a_floating_arm(tmp_path: Path) -> None:
+    """The wiring through a spec: `spec validate` accepts inputs naming an earlier entry's outputs (the
+    toy cart's channels stand in for a floating base's velocities), and the chain resolves to them."""
+    bad = (ROOT / "tests" / "specs" / "bad" / "derived_input_from_a_later_entry.yaml").read_text()
+    head, tip = bad.split("  tip:\n")
+    tip, pose = tip.split("  pose:")
+    good = tmp_path / "chained.yaml"
+    good.write_text(head.replace("../good/toy.yaml", str(ROOT / "tests/specs/good/toy.yaml")).replace(
+        "# expect", "# was"
+    ) + "  pose:" + pose + "  tip:\n" + tip)  # fmt: skip
+    spec = load_spec(good)
+    assert list(spec.derived) == ["heading", "pose", "tip"]
+    channels = [*(c.name for c in spec.state), *(c.name for c in spec.action)]
+    plugins = resolve_derived(spec.derived, channels, spec.sample_dt)
+    pose_columns = len(channels) + len(plugins["heading"][0].outputs()) + np.arange(7)
+    assert plugins["tip"][1][:7] == pose_columns.tolist()
