@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from abstractor.spec import AbstractionSpec, load_spec
-from plugins.tasks.trajectory_tracking import PAPER_MAX_POSITION_ERROR
+from plugins.tasks.trajectory_tracking_report import PAPER_MAX_POSITION_ERROR
 from tests.conftest import ROOT
 from tests.paper_profiles import lookup, spec_show
 from tests.paper_profiles import resolved as resolved_data

@@ -21,7 +21,7 @@ import pytest
 
 from plugins.models.mlp import WindowMLPParams
 from plugins.models.transformer import CausalTransformerParams
-from plugins.tasks.trajectory_tracking import TrajectoryTrackingParams
+from plugins.tasks.trajectory_tracking_params import TrajectoryTrackingParams
 from tests.test_third_party_plugin import PLUGIN
 
 PYPROJECT = """

@@ -76,7 +76,7 @@ from abstractor.contracts.task import (
     unknown_names,
 )
 from abstractor.errors import UsageError
-from plugins.tasks.trajectory_tracking import POSE_OUTPUTS, world_to_body
+from plugins.tasks.trajectory_tracking_params import POSE_OUTPUTS, world_to_body
 
 FIGURE8_WAYPOINTS = 8
 

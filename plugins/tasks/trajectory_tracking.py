@@ -44,11 +44,8 @@ segment i mod len(segments) instead: the transfer stage creates one env per refe
 metrics of each env's first episode (its first done step); an auto-reset simply restarts the same
 reference, which a caller that stops at the first done never sees.
 
-Transfer. Each episode is judged by this task's rules and by the paper's: "completed" counts the
-episodes that ran to the end under this task's `max_position_error` (default 20 m, the authors' code;
-the battery's "termination_radius_m"), "completed_paper" those that also never came farther than
-`PAPER_MAX_POSITION_ERROR` (1 m, the paper's text) from the reference, i.e. that the paper's rule
-would not have terminated. "max_position_error" is each episode's largest position error.
+Transfer. Each episode is judged by this task's rules and by the paper's (the 1 m radius), as
+`plugins.tasks.trajectory_tracking_report` says.
 """
 
 from __future__ import annotations
@@ -60,190 +57,27 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel
 
 from abstractor import registry as reg
 from abstractor.contracts.env import Layout, Provider, Segment, WarmStart, check_segments
 from abstractor.contracts.kit import action_rate_l2
-from abstractor.contracts.task import (
-    Task,
-    TaskParams,
-    derived_problems,
-    finite_or_none,
-    missing_names,
-    unknown_names,
-)
+from abstractor.contracts.task import Task, finite_or_none
 from abstractor.errors import UsageError
-
-POSE_OUTPUTS = ("x", "y", "yaw")
-
-PAPER_MAX_POSITION_ERROR = 1.0
-"""The paper's termination radius in m (Sec. "RL Tracking and Terrain-Conditioned Policy Transfer":
-"episodes terminate when the position error exceeds 1 m or the roll/pitch bounds are exceeded"; the
-authors' code, and this task's default `max_position_error`, use 20 m). Transfer reports
-`completed_paper` by it beside `completed` by the task's own radius."""
-
-
-def _positive(values: dict[str, float], what: str) -> dict[str, float]:
-    bad = {k: v for k, v in values.items() if not v > 0}
-    if bad:
-        raise ValueError(f"{what} must be > 0, got {bad}")
-    return values
-
-
-class TrajectoryTrackingParams(TaskParams):
-    """Params of `trajectory_tracking` (defaults: the NRD paper's HMMWV tracking task)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-    pose: str = Field(
-        default="pose", description="Derived entry with outputs x, y (m) and yaw (rad) to track."
-    )
-    tracked: list[str] = Field(
-        default_factory=lambda: ["vx", "vy", "wz"],
-        min_length=1,
-        description="State channels whose normalized error enters the reward's velocity term.",
-    )
-    roll: str | None = Field(
-        default="roll", description="Roll state channel (rad) for termination; None: none."
-    )
-    pitch: str | None = Field(
-        default="pitch", description="Pitch state channel (rad) for termination; None: none."
-    )
-    history: int = Field(default=10, ge=1, description="Past states and past actions in the observation.")
-    preview: int = Field(default=10, ge=0, description="Future reference poses in the observation.")
-    preview_stride: int = Field(
-        default=1, ge=1, description="Policy steps between consecutive preview poses."
-    )
-    action_repeat: int = Field(default=5, ge=1, description="Model steps one policy action is held for.")
-    max_steps: int = Field(default=180, ge=1, description="Policy steps before an episode is truncated.")
-    reference_s: float = Field(
-        default=11.0,
-        gt=0,
-        description="Length of a reference after its warm-start history, in seconds; the stage that cuts "
-        "the segments uses it, the task tracks the segments it is given.",
-    )
-    action_scale: dict[str, float] = Field(
-        default_factory=lambda: {"steering": 1.0, "throttle": 0.7, "braking": 0.5},
-        description="Per action channel: a = mean + scale·tanh(raw). Every action channel needs one.",
-    )
-    action_range: dict[str, list[float]] = Field(
-        default_factory=lambda: {"steering": [-1.0, 1.0], "throttle": [0.0, 1.0], "braking": [0.0, 1.0]},
-        description="Per action channel: [low, high] the action is clamped to; unlisted channels are unbounded.",
-    )
-    action_mean: dict[str, float] | None = Field(
-        default=None,
-        description="Per action channel: the centre of the action map; None (or an unlisted channel): the "
-        "mean of the segments' recorded actions.",
-    )
-    rate_limits: dict[str, float] = Field(
-        default_factory=lambda: {"steering": 0.10},
-        description="Per action channel: largest change per policy step; unlisted channels are free.",
-    )
-    position_weight: float = Field(default=2.0, ge=0, description="w_p of the position term in the exp.")
-    position_scale: float = Field(default=2.0, gt=0, description="s_p: position error scale in m.")
-    yaw_weight: float = Field(default=1.6, ge=0, description="w_ψ of the yaw term in the exp.")
-    yaw_scale: float = Field(default=0.35, gt=0, description="s_ψ: yaw error scale in rad.")
-    velocity_weight: float = Field(
-        default=0.2, ge=0, description="w_v of the tracked-channel term in the exp."
-    )
-    action_rate_weight: float = Field(default=0.2, ge=0, description="w_Δa of the ‖a_t − a_{t−1}‖² penalty.")
-    pedal_weight: float = Field(default=0.05, ge=0, description="w_τβ of the pedal-overlap penalty τ·β.")
-    pedals: list[str] = Field(
-        default_factory=lambda: ["throttle", "braking"],
-        description="The two action channels whose product is penalized (throttle, braking); [] for none.",
-    )
-    max_position_error: float = Field(
-        default=20.0,
-        gt=0,
-        description="Terminate beyond this position error in m (authors' code: 20 m; paper: 1 m, "
-        "PAPER_MAX_POSITION_ERROR, by which transfer also counts `completed_paper`).",
-    )
-    max_roll: float = Field(default=0.6, gt=0, description="Terminate when |roll| exceeds this, in rad.")
-    max_pitch: float = Field(default=0.4, gt=0, description="Terminate when |pitch| exceeds this, in rad.")
-    pose_error_scale: float = Field(default=10.0, gt=0, description="Body-frame position error scale in m.")
-    preview_scale: float = Field(default=20.0, gt=0, description="Preview position scale in m.")
-    min_std: float = Field(
-        default=1e-3, gt=0, description="Floor of the segments' channel stds used for normalization."
-    )
-    seed: int = Field(default=0, description="Seed of the generator that draws the segments at resets.")
-    evaluation: bool = Field(
-        default=False,
-        description="Env i always tracks segment i mod len(segments) (no random draws); see the module doc.",
-    )
-
-    @field_validator("action_scale")
-    @classmethod
-    def _positive_scales(cls, values: dict[str, float]) -> dict[str, float]:
-        return _positive(values, "action scales")
-
-    @field_validator("rate_limits")
-    @classmethod
-    def _positive_rates(cls, values: dict[str, float]) -> dict[str, float]:
-        return _positive(values, "rate limits")
-
-    @field_validator("action_range")
-    @classmethod
-    def _ordered_ranges(cls, values: dict[str, list[float]]) -> dict[str, list[float]]:
-        for name, bounds in values.items():
-            if len(bounds) != 2 or bounds[0] > bounds[1]:
-                raise ValueError(f"action_range '{name}' must be [low, high] with low <= high, got {bounds}")
-        return values
-
-    @field_validator("pedals")
-    @classmethod
-    def _two_pedals(cls, values: list[str]) -> list[str]:
-        if len(values) not in (0, 2):
-            raise ValueError(f"pedals names two action channels (throttle, braking) or none, got {values}")
-        return values
-
-
-def observation_size(p: TrajectoryTrackingParams, n_state: int, n_action: int) -> int:
-    """Width of the observation: history·(n_state + n_action) + n_state + 3 + 3·preview + n_action."""
-    return p.history * (n_state + n_action) + n_state + 3 + 3 * p.preview + n_action
-
-
-def wrap_to_pi(angle: torch.Tensor) -> torch.Tensor:
-    """Angles wrapped to [−π, π]. Shape: like `angle`."""
-    return torch.atan2(torch.sin(angle), torch.cos(angle))
-
-
-def world_to_body(dx: torch.Tensor, dy: torch.Tensor, yaw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rotate a world-frame offset into the frame of heading `yaw`: R(−ψ)·(dx, dy). Shapes: broadcast."""
-    cos, sin = torch.cos(yaw), torch.sin(yaw)
-    return cos * dx + sin * dy, -sin * dx + cos * dy
-
-
-def pose_tracking_exp(
-    position_error: torch.Tensor,
-    yaw_error: torch.Tensor,
-    velocity_error: torch.Tensor,
-    p: TrajectoryTrackingParams,
-) -> torch.Tensor:
-    """exp(−[w_p (e_p/s_p)² + w_ψ (e_ψ/s_ψ)² + w_v·v]), in (0, 1].
-
-    Args:
-        position_error: e_p in m. Shape: (n,).
-        yaw_error: e_ψ in rad. Shape: (n,).
-        velocity_error: v = mean_j (Δv_j / σ_j)². Shape: (n,).
-        p: The weights and scales.
-    """
-    exponent = (
-        p.position_weight * (position_error / p.position_scale) ** 2
-        + p.yaw_weight * (yaw_error / p.yaw_scale) ** 2
-        + p.velocity_weight * velocity_error
-    )
-    return torch.exp(-exponent)
-
-
-def normalized_mse(delta: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
-    """mean_j (Δ_j / σ_j)². delta: (n, k), std: (k,). Shape: (n,)."""
-    return ((delta / std) ** 2).mean(dim=1)
-
-
-def throttle_brake_product(throttle: torch.Tensor, braking: torch.Tensor) -> torch.Tensor:
-    """τ·β, positive when both pedals are pressed. Shapes: (n,) → (n,)."""
-    return throttle * braking
+from plugins.tasks.trajectory_tracking_params import (
+    POSE_OUTPUTS,
+    TrajectoryTrackingParams,
+    action_map,
+    channel_problems,
+    normalized_mse,
+    observation_parts,
+    observation_size,
+    pose_tracking_exp,
+    throttle_brake_product,
+    world_to_body,
+    wrap_to_pi,
+)
+from plugins.tasks.trajectory_tracking_report import battery_summary, episode_summary
 
 
 def _stack(values: Sequence[torch.Tensor], length: int) -> torch.Tensor:
@@ -296,7 +130,9 @@ class TrajectoryTracking(Task):
         self.action_repeat, self.max_steps = p.action_repeat, p.max_steps
         self._columns(layout)
         self._load_segments(segments)
-        self._action_map(layout)
+        self.action_mean, self.action_scale, self.action_low, self.action_high, self.rate_limit = action_map(
+            p, layout, self.recorded_action_mean, self.device
+        )
         self._assign_regimes()
         n, m, h = len(layout.state), len(layout.action), p.history
         dev = self.device
@@ -350,32 +186,6 @@ class TrajectoryTracking(Task):
         self.state_std = z.std(dim=0).clamp_min(p.min_std).float().to(dev)
         self.tracked_std = self.state_std.double()[self.tracked_columns]
         self.recorded_action_mean = torch.cat([s.a for s in segments]).double().mean(dim=0)
-
-    def _action_map(self, layout: Layout) -> None:
-        p = self.params
-        for field, names in (("action_range", p.action_range), ("rate_limits", p.rate_limits),
-                             ("action_mean", p.action_mean or {}), ("action_scale", p.action_scale)):  # fmt: skip
-            unknown = [name for name in names if name not in layout.action]
-            if unknown:
-                raise UsageError(f"trajectory_tracking {field} names unknown action channels {unknown} "
-                                 f"(known: {', '.join(layout.action)})")  # fmt: skip
-        missing = [name for name in layout.action if name not in p.action_scale]
-        if missing:
-            raise UsageError(
-                f"trajectory_tracking action_scale needs every action channel; missing {missing}"
-            )
-        inf = math.inf
-        mean = self.recorded_action_mean.tolist()
-        given = p.action_mean or {}
-
-        def row(values: list[float]) -> torch.Tensor:
-            return torch.tensor(values, dtype=torch.float32, device=self.device)
-
-        self.action_mean = row([given.get(name, mean[j]) for j, name in enumerate(layout.action)])
-        self.action_scale = row([p.action_scale[name] for name in layout.action])
-        self.action_low = row([p.action_range.get(name, [-inf, inf])[0] for name in layout.action])
-        self.action_high = row([p.action_range.get(name, [-inf, inf])[1] for name in layout.action])
-        self.rate_limit = row([p.rate_limits.get(name, inf) for name in layout.action])
 
     def _assign_regimes(self) -> None:
         present = sorted(set(self.segment_regime.tolist()))
@@ -431,32 +241,12 @@ class TrajectoryTracking(Task):
     @classmethod
     def layout_problems(cls, params: BaseModel, layout: Layout) -> list[tuple[str, str]]:
         """The pose entry, the tracked/roll/pitch state channels and every per-action-channel param."""
-        p = params
-        assert isinstance(p, TrajectoryTrackingParams)
-        state, action = layout.state, layout.action
-        problems = derived_problems("pose", p.pose, layout, POSE_OUTPUTS)
-        problems += unknown_names("tracked", p.tracked, state, "state channel")
-        for name in ("roll", "pitch"):
-            value = getattr(p, name)
-            problems += unknown_names(name, [value] if value is not None else [], state, "state channel")
-        for name in ("action_scale", "action_range", "rate_limits", "action_mean", "pedals"):
-            problems += unknown_names(name, getattr(p, name) or [], action, "action channel")
-        return problems + missing_names("action_scale", action, p.action_scale, "action channel")
+        assert isinstance(params, TrajectoryTrackingParams)
+        return channel_problems(params, layout)
 
     def observation_layout(self) -> list[tuple[str, int, str]]:
         """The six parts of the observation (see the module docstring)."""
-        p, n, m = self.params, len(self.layout.state), len(self.layout.action)
-        return [
-            ("state_history", p.history * n, f"the last {p.history} policy steps' states, oldest first, "
-             f"channels {', '.join(self.layout.state)}; (z - state mean) / state std"),
-            ("action_history", p.history * m, f"the last {p.history} applied commands, oldest first, channels "
-             f"{', '.join(self.layout.action)}; (a - action mean) / action scale"),
-            ("state_error", n, "reference state minus state, / state std"),
-            ("pose_error", 3, f"body-frame position error (x, y) / {p.pose_error_scale} m, yaw error / pi"),
-            ("preview", 3 * p.preview, f"the next {p.preview} reference poses (every {p.preview_stride} policy "
-             f"steps) in the body frame, (x, y) / {p.preview_scale} m, yaw / pi"),
-            ("action", m, "the last command, (a - action mean) / action scale"),
-        ]  # fmt: skip
+        return observation_parts(self.params, self.layout)
 
     def action_processing(self) -> dict[str, Any]:
         """Absolute commands around the action mean, clamped to the range and rate-limited."""
@@ -553,63 +343,13 @@ class TrajectoryTracking(Task):
     # ------------------------------------------------------------------------------------ transfer
 
     def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
-        """The episode's errors by this task's rule and by the paper's; the driven path and the reference.
-
-        Row 0 of the trace (the reset) carries no error; the path is the pose before each policy step.
-
-        Returns:
-            "status", "steps" (policy steps), "xy_rmse", "mean_error", "final_error" (m) and "yaw_rmse"
-            (rad) of the per-step errors; "max_position_error" (the largest position error to the
-            reference over the episode, m; NaN without a step); "completed_paper" (the episode
-            completed and its position error never exceeded `PAPER_MAX_POSITION_ERROR`, so the paper's
-            1 m termination would not have ended it either; roll and pitch are this task's own rule);
-            "path" and "reference" ((x, y) lists).
-        """
-        p = self.params
-        errors, yaw = trace["position_error"][1:], trace["yaw_error"][1:]
-        e = errors if len(errors) else np.array([math.nan])
-        y = yaw if len(yaw) else np.array([math.nan])
-        largest = float(e.max())
-        x_key, y_key = f"{p.pose}.x", f"{p.pose}.y"
-        path = np.stack([trace[x_key][:-1], trace[y_key][:-1]], axis=1) if len(errors) else np.zeros((0, 2))
+        """The episode's errors by this task's rule and the paper's, its path (see `episode_summary`)."""
         segment = self.segments[env % len(self.segments)]
-        columns = self.pose_columns[:2]
-        reference = segment.derived[p.pose][segment.history - 1 :: self.action_repeat][:, columns]
-        return {
-            "status": status, "steps": len(errors), "xy_rmse": float(np.sqrt(np.mean(e**2))),
-            "mean_error": float(e.mean()), "final_error": float(e[-1]),
-            "yaw_rmse": float(np.sqrt(np.mean(y**2))), "max_position_error": largest,
-            "completed_paper": status == "completed" and largest <= PAPER_MAX_POSITION_ERROR,
-            "path": path.tolist(), "reference": reference.tolist(),
-        }  # fmt: skip
+        return episode_summary(self.params, segment, self.pose_columns, self.action_repeat, trace, status)
 
     def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-        """Per regime: completion by this task's rule and by the paper's, and the error statistics.
-
-        Columns: "references"; "completed" (episodes that ran to the end under this task's rules, i.e.
-        never beyond "termination_radius_m", this task's `max_position_error`, nor its roll/pitch
-        bounds); "completed_paper" (those that also stayed within the paper's 1 m,
-        `PAPER_MAX_POSITION_ERROR`); "termination_radius_m"; "median_xy_rmse", "mean_xy_rmse",
-        "iqr_low", "iqr_high" (quartiles of the XY RMSE), "median_yaw_rmse", "median_final_error".
-        """
-        out: dict[str, dict[str, float]] = {}
-        for regime in dict.fromkeys(e["regime"] for e in episodes):
-            rows = [e for e in episodes if e["regime"] == regime]
-            rmse = np.array([r["xy_rmse"] for r in rows])
-            q1, median, q3 = np.percentile(rmse, [25, 50, 75])
-            out[regime] = {
-                "references": len(rows),
-                "completed": sum(r["status"] == "completed" for r in rows),
-                "completed_paper": sum(bool(r["completed_paper"]) for r in rows),
-                "termination_radius_m": self.params.max_position_error,
-                "median_xy_rmse": float(median),
-                "mean_xy_rmse": float(rmse.mean()),
-                "iqr_low": float(q1),
-                "iqr_high": float(q3),
-                "median_yaw_rmse": float(np.median([r["yaw_rmse"] for r in rows])),
-                "median_final_error": float(np.median([r["final_error"] for r in rows])),
-            }
-        return out
+        """Per regime: completion by this task's rule and the paper's, errors (see `battery_summary`)."""
+        return battery_summary(self.params, episodes)
 
     @classmethod
     def figures(
