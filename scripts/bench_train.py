@@ -26,7 +26,7 @@ from abstractor.contracts.model import DynamicsModel
 from abstractor.dynamics.checkpoint import build_model
 from abstractor.dynamics.evaluate import open_loop, residual_loss
 from abstractor.dynamics.projection import Normalization, Projection
-from abstractor.dynamics.train import optimizer_for
+from abstractor.dynamics.train_step import optimizer_for
 from abstractor.spec import AbstractionSpec, load_spec
 
 WARMUP = 3

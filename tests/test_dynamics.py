@@ -43,7 +43,9 @@ from abstractor.dynamics.projection import (
     compute_normalization,
 )
 from abstractor.dynamics.sampler import EpisodeCache, WindowSampler, make_tokens, split_batch
-from abstractor.dynamics.train import _select, perturb_states, prepare, selected_checkpoint, train, train_dir
+from abstractor.dynamics.train import prepare, selected_checkpoint, train, train_dir
+from abstractor.dynamics.train_selection import _select
+from abstractor.dynamics.train_step import perturb_states
 from abstractor.errors import UsageError
 from abstractor.spec import AbstractionSpec, load_spec
 from tests.conftest import ROOT, SPECS

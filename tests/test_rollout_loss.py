@@ -9,7 +9,8 @@ import torch
 from safetensors.torch import load_file
 
 from abstractor.dynamics.sampler import WindowSampler
-from abstractor.dynamics.train import prepare, rollout_loss, train
+from abstractor.dynamics.train import prepare, train
+from abstractor.dynamics.train_step import rollout_loss
 from abstractor.runs import stage_key
 from abstractor.spec import load_spec
 from tests.conftest import SPECS

@@ -4,6 +4,10 @@ checkpoint selection, resumable after a kill.
 Layout of ``<runs>/<name>/nrd-<key>/``: ``epoch-NNNN.safetensors`` (weights + metadata),
 ``state.pt`` (optimizer, sampler and RNG state of the last epoch), ``metrics.jsonl`` (one line per
 epoch), ``selection.json`` (selected epochs), ``tb/`` (TensorBoard), PNG plots.
+
+The pieces of a training step (schedule, optimizer, state noise, rollout loss) are in
+`abstractor.dynamics.train_step`; the per-epoch validation and the selection in
+`abstractor.dynamics.train_selection`.
 """
 
 from __future__ import annotations
@@ -32,18 +36,12 @@ from abstractor.dynamics.checkpoint import (
     save_state,
     save_weights,
 )
-from abstractor.dynamics.ensemble import Ensemble, disagreement
-from abstractor.dynamics.evaluate import (
-    EvalEpisodes,
-    evaluate_rollouts,
-    load_episodes,
-    one_step_errors,
-    residual_loss,
-    round_robin,
-    teacher_forced_windows,
-)
+from abstractor.dynamics.ensemble import Ensemble
+from abstractor.dynamics.evaluate import EvalEpisodes, load_episodes, residual_loss, round_robin
 from abstractor.dynamics.projection import Normalization, Projection, channel_weights, compute_normalization
 from abstractor.dynamics.sampler import EpisodeCache, WindowSampler
+from abstractor.dynamics.train_selection import _select, _validate
+from abstractor.dynamics.train_step import lr_at, optimizer_for, perturb_states, rollout_loss
 from abstractor.errors import UsageError
 from abstractor.runs import run_dir, stage_key
 from abstractor.spec import AbstractionSpec
@@ -62,25 +60,6 @@ TRAIN_SECTIONS = (
 
 TRAIN_EXCLUDED = ("derived.*.truth",)
 """Inside `TRAIN_SECTIONS` but read by transfer only."""
-
-
-def perturb_states(
-    tokens: torch.Tensor, targets: torch.Tensor, n_state: int, std: float, gain: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Noisy input states and the targets that lead from them back to the recorded next states.
-
-    Noise ε ~ N(0, std²) on a normalized input state moves the physical state by ε·state_std, which the
-    target delta undoes: its normalized value moves by −ε·state_std/delta_std (`gain`). Uses torch's
-    global generator (seeded and checkpointed with the training run).
-
-    Args:
-        tokens: [z, a, c] per position, normalized. Shape: (batch, window, token_dim).
-        targets: Normalized residuals. Shape: (batch, window, n_state).
-        gain: state_std / delta_std per channel. Shape: (n_state,).
-    """
-    noise = torch.randn(*tokens.shape[:-1], n_state) * std
-    noisy = torch.cat([tokens[..., :n_state] + noise, tokens[..., n_state:]], dim=-1)
-    return noisy, targets - noise * gain
 
 
 def train_key(spec: AbstractionSpec) -> str:
@@ -222,25 +201,6 @@ def member_episodes(
             }
         )
     return out
-
-
-def lr_at(step: int, spec: AbstractionSpec) -> float:
-    """Linear warm-up to `lr`, then cosine decay to `lr_min` at the last step."""
-    t = spec.training
-    total = t.epochs * t.batches_per_epoch
-    if step < t.warmup_steps:
-        return t.lr * (step + 1) / t.warmup_steps
-    progress = min(1.0, (step - t.warmup_steps) / max(1, total - t.warmup_steps))
-    return t.lr_min + 0.5 * (t.lr - t.lr_min) * (1 + math.cos(math.pi * progress))
-
-
-def optimizer_for(model: DynamicsModel, spec: AbstractionSpec) -> torch.optim.AdamW:
-    """AdamW with weight decay on ≥2-D tensors only."""
-    decay = [p for p in model.parameters() if p.dim() >= 2]
-    other = [p for p in model.parameters() if p.dim() < 2]
-    t = spec.training
-    groups = [{"params": decay, "weight_decay": t.weight_decay}, {"params": other, "weight_decay": 0.0}]
-    return torch.optim.AdamW(groups, lr=t.lr, betas=tuple(t.betas))  # type: ignore[arg-type]
 
 
 @dataclass
@@ -386,91 +346,6 @@ def fit(
     _select(out, history)
 
 
-def _validate(
-    prep: Prepared, model: DynamicsModel, epoch: int, train_loss: float, train_time: float
-) -> dict[str, Any]:
-    t = prep.spec.training
-    one_step = one_step_errors(model, prep.projection, prep.normalization, prep.eval_episodes, prep.weights,
-                               t.loss, t.huber_delta, dt=prep.spec.sample_dt)  # fmt: skip
-    started = time.perf_counter()
-    rollout, _ = evaluate_rollouts(prep.spec, model, prep.projection, prep.normalization, prep.eval_episodes)
-    losses = [v["loss"] for r, v in one_step.items() if r in prep.regimes] or [math.nan]
-    record: dict[str, Any] = {}
-    if isinstance(model, Ensemble):
-        record["members"] = member_spread(prep, model)
-    return {
-        **record,
-        "epoch": epoch,
-        "train_loss": train_loss,
-        "val_loss": sum(losses) / len(losses),
-        "score": rollout.score,
-        "one_step": one_step,
-        "err_per_distance": {
-            r: {str(h): v for h, v in d.items()} for r, d in rollout.err_per_distance.items()
-        },
-        "traj_rmse": {r: {str(h): v for h, v in d.items()} for r, d in rollout.traj_rmse.items()},
-        "barely_moving": rollout.barely_moving,
-        "train_time_s": train_time,
-        "rollout_time_s": time.perf_counter() - started,
-    }
-
-
-def rollout_loss(
-    forward: Callable[[torch.Tensor], torch.Tensor],
-    tokens: torch.Tensor,
-    targets: torch.Tensor,
-    first: torch.Tensor,
-    prep: Prepared,
-    horizon: int,
-) -> torch.Tensor:
-    """The mean loss of `horizon` steps of the model fed its own predictions inside each window.
-
-    After k steps the state at position t is the model's k-step prediction from the recorded state at
-    t − k (integrated channels stepped as rollouts step them); its target is the residual that leads
-    from it to the recorded next state. Gradients flow through the rollout.
-
-    Args:
-        tokens: Normalized [z, a, c]. Shape: (batch, window, token_dim).
-        targets: Normalized recorded residuals. Shape: (batch, window, n_state).
-        first: The model's one-step prediction on `tokens` (step 1 of the rollout).
-    """
-    t = prep.spec.training
-    n = prep.projection.n_state
-    stats = {k: torch.from_numpy(v) for k, v in prep.normalization.arrays().items()}
-    s_mean, s_std, d_mean, d_std = (stats[k] for k in ("state_mean", "state_std", "delta_mean", "delta_std"))
-    true = tokens[..., :n] * s_std + s_mean  # physical states
-    state, pred, total = true, first, torch.zeros(())
-    for _ in range(horizon):
-        stepped = prep.projection.integrate(state, state + pred * d_std + d_mean, prep.spec.sample_dt)
-        state = torch.cat([true[:, :1], stepped[:, :-1]], dim=1)  # position 0 stays recorded
-        rolled = torch.cat([(state - s_mean) / s_std, tokens[..., n:]], dim=-1)
-        pred = forward(rolled).float()
-        # The residual from the rolled state to the recorded next state: z_{t+1} − ẑ_t.
-        target = targets + (true - state) / d_std
-        total = total + residual_loss(pred, target, prep.weights, t.loss, t.huber_delta)
-    return total / horizon
-
-
-def member_spread(prep: Prepared, model: Ensemble) -> dict[str, Any]:
-    """Each member's one-step validation loss (mean over training regimes) and, per regime, the mean
-    disagreement of the members' teacher-forced predictions on the validation windows."""
-    t = prep.spec.training
-    val_loss = []
-    for i in range(model.n_members):
-        one_step = one_step_errors(model.member(i), prep.projection, prep.normalization, prep.eval_episodes,
-                                   prep.weights, t.loss, t.huber_delta, dt=prep.spec.sample_dt)  # fmt: skip
-        losses = [v["loss"] for r, v in one_step.items() if r in prep.regimes] or [math.nan]
-        val_loss.append(sum(losses) / len(losses))
-    spread: dict[str, float] = {}
-    with torch.no_grad():
-        for regime, ep in prep.eval_episodes.items():
-            windows = teacher_forced_windows(ep, model.context_length, prep.projection.context_codes[regime],
-                                             prep.normalization.arrays())  # fmt: skip
-            if windows is not None:
-                spread[regime] = float(disagreement(model.member_outputs(windows[1])).mean())
-    return {"val_loss": val_loss, "disagreement": spread}
-
-
 def _checkpoint(out: Path, model: DynamicsModel, optimizer: torch.optim.Optimizer,
                 samplers: list[WindowSampler], meta: CheckpointMeta, epoch: int,
                 record: dict[str, Any]) -> None:  # fmt: skip
@@ -488,39 +363,6 @@ def _checkpoint(out: Path, model: DynamicsModel, optimizer: torch.optim.Optimize
         ),
         "torch_rng": torch.get_rng_state(),
     })  # fmt: skip
-
-
-def _select(out: Path, history: list[dict[str, Any]]) -> None:
-    """Write ``selection.json``: the epoch of the lowest finite rollout score S, and of the lowest loss.
-
-    Raises:
-        UsageError: no epoch has a finite S, so no checkpoint is fit to learn a policy in.
-    """
-
-    def finite(v: float) -> float:
-        return v if math.isfinite(v) else math.inf
-
-    if not any(math.isfinite(h["score"]) for h in history):
-        last = history[-1]
-        why = (
-            "no validation episode was scored (each recorded path is shorter than selection.min_distance_m "
-            "within the first horizon)"
-            if math.isnan(last["score"])
-            else "the predicted paths barely move (train longer or raise training.lr)"
-        )
-        raise UsageError(
-            f"NRD selection: none of the {len(history)} epochs has a finite rollout score S, {why}; "
-            f"see barely_moving and err_per_distance in {out / 'metrics.jsonl'}"
-        )
-    best_rollout = min(history, key=lambda h: finite(h["score"]))
-    best_one_step = min(history, key=lambda h: finite(h["val_loss"]))
-    (out / "selection.json").write_text(json.dumps({
-        "selected_epoch": best_rollout["epoch"],
-        "selected_score": best_rollout["score"],
-        "best_one_step_epoch": best_one_step["epoch"],
-        "best_one_step_val_loss": best_one_step["val_loss"],
-        "best_one_step_score": best_one_step["score"],
-    }, indent=2))  # fmt: skip
 
 
 def selected_checkpoint(out: Path) -> Path:
