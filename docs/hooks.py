@@ -442,6 +442,7 @@ API_MODULES = (
     "abstractor.contracts.derived",
     "abstractor.contracts.kinematics",
     "abstractor.contracts.kit",
+    "abstractor.contracts.goal_reach",
     "abstractor.contracts.model",
     "abstractor.contracts.env",
     "abstractor.contracts.task",

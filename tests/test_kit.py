@@ -1,11 +1,18 @@
-"""The task kit (`abstractor.contracts.kit`): the segment bank, per-env seeding, rejection sampling, terms."""
+"""The task kit (`abstractor.contracts.kit`, `abstractor.contracts.goal_reach`): the segment bank, per-env
+seeding, rejection sampling, terms, the goal-reach task skeleton."""
 
 from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from types import SimpleNamespace
+from typing import Any
 
 import pytest
 import torch
 
 from abstractor.contracts.env import Layout, Segment
+from abstractor.contracts.goal_reach import GoalReachParams, GoalReachTask
 from abstractor.contracts.kit import (
     SegmentBank,
     action_rate_l2,
@@ -99,3 +106,81 @@ def test_terms_and_summaries() -> None:
     ]
     summary = per_regime_summary(episodes, medians=("t",), sums=("n",))
     assert summary == {"a": {"goals": 2, "successes": 1, "success_rate": 0.5, "median_t": 1.0, "n": 3}}
+
+
+class _ToyGoalParams(GoalReachParams):
+    success_radius: float = 0.1
+    max_steps: int = 4
+
+
+class _ToyReach(GoalReachTask):
+    """The `tip` entry brought to goals uniform in [-1, 1]²; the raw action is the whole story."""
+
+    point_name = "tip"
+
+    def __init__(self, params: _ToyGoalParams, segments: list[Segment], num_envs: int) -> None:
+        super().__init__(params, LAYOUT, segments, num_envs, 0.1, torch.device("cpu"))
+        self.n_actions, self.n_obs, self.action_repeat, self.max_steps = 1, 2, 2, params.max_steps
+        self.bank = SegmentBank.build(segments, LAYOUT, "toy", self.device)
+        self.start_point = torch.stack([s.derived["tip"][s.history - 1] for s in segments]).float()
+        self.init_goals(2, ("x", "y"))
+
+    def point(self, provider: Any) -> torch.Tensor:
+        return provider.derived["tip"].float()
+
+    def draw_goals(self, seg: torch.Tensor, generators: Sequence[torch.Generator]) -> dict[str, torch.Tensor]:
+        if len(generators) == 1:
+            return {"goal": torch.rand(len(seg), 2, generator=generators[0]) * 2 - 1}
+        return {"goal": torch.stack([torch.rand(2, generator=g) * 2 - 1 for g in generators])}
+
+    def process_action(self, raw: torch.Tensor) -> torch.Tensor:
+        return self.squash(raw)
+
+    def observe(self, provider: Any) -> torch.Tensor:
+        return self.goal - self.point(provider)
+
+    def reward(self, provider: Any) -> torch.Tensor:
+        return -self.distance
+
+    def terminated(self, provider: Any) -> torch.Tensor:
+        return torch.zeros(self.num_envs, dtype=torch.bool)
+
+
+def test_goal_reach_task_keeps_goals_distances_and_actions() -> None:
+    segments = _segments()
+    evaluation = [_ToyReach(_ToyGoalParams(evaluation=True, seed=7), segments, n) for n in (3, 6)]
+    for task in evaluation:
+        warm = task.reset(torch.arange(task.num_envs), SimpleNamespace())
+        assert warm.z.shape == (task.num_envs, 3, 2)
+        torch.testing.assert_close(task.segment, torch.arange(task.num_envs) % 5)
+    # Env i's evaluation goal is a function of (seed, i): the same in a batch of 3 and of 6.
+    torch.testing.assert_close(evaluation[1].goal[:3], evaluation[0].goal, rtol=0, atol=0)
+    task = evaluation[0]
+    torch.testing.assert_close(task.distance, (task.goal - task.start_point[task.segment]).norm(dim=1))
+    task.process_action(torch.full((3, 1), 0.5))
+    task.process_action(torch.full((3, 1), 2.0))
+    torch.testing.assert_close(task.previous, torch.full((3, 1), math.tanh(0.5)))
+    torch.testing.assert_close(task.action, torch.full((3, 1), math.tanh(2.0)))
+    before = task.distance.clone()
+    at_goal = SimpleNamespace(derived={"tip": task.goal.clone()})
+    task.after_step(at_goal)
+    torch.testing.assert_close(task.progress, before)
+    assert task.metrics()["success"].tolist() == [1.0, 1.0, 1.0] and int(task.step_count[0]) == 1
+    for _ in range(3):
+        task.after_step(at_goal)
+    assert task.truncated().all()
+    task.reset(torch.tensor([1]), SimpleNamespace())  # zeroes only env 1
+    assert (
+        task.step_count.tolist() == [4, 0, 4] and task.action[1].item() == 0.0 and task.action[0].item() > 0
+    )
+    assert [b.name for b in task.batteries()] == ["goals", "hold"]
+    assert task.batteries()[1].overrides == {"max_steps": 8}
+    trace = {k: v.numpy()[None].repeat(3, axis=0)[:, 0] for k, v in task.trace(at_goal).items()}
+    summary = task.summarize_episode(0, trace, "completed")
+    assert summary["success"] and summary["reached"] and summary["time_to_reach_s"] == pytest.approx(0.2)
+    # Training goals come from one generator seeded by `seed`: the same seed, the same draws.
+    first, second = (_ToyReach(_ToyGoalParams(seed=3), segments, 4) for _ in range(2))
+    for t in (first, second):
+        t.reset(torch.arange(4), SimpleNamespace())
+    torch.testing.assert_close(first.goal, second.goal, rtol=0, atol=0)
+    torch.testing.assert_close(first.segment, second.segment, rtol=0, atol=0)

@@ -43,24 +43,22 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, model_validator
 
 from abstractor import registry as reg
-from abstractor.contracts.env import Layout, Provider, Segment, WarmStart
+from abstractor.contracts.env import Layout, Provider, Segment
+from abstractor.contracts.goal_reach import GoalReachParams, GoalReachTask, optional_signal
 from abstractor.contracts.kinematics import tree_from_file
 from abstractor.contracts.kit import (
     SegmentBank,
     action_rate_l2,
-    env_generators,
     exp_kernel,
     finite_or_zero,
     nonfinite_rows,
     per_regime_summary,
-    reach_episode_summary,
     reach_paths_figure,
     rejection_sample,
 )
-from abstractor.contracts.task import Battery, Task, TaskParams
 from abstractor.errors import UsageError
 from abstractor_reacher.model import JOINTS, LINK0, LINK1, TIP_BODY
 
@@ -74,7 +72,7 @@ CANDIDATES = 16
 MAX_ROUNDS = 100
 
 
-class ReacherReachParams(TaskParams):
+class ReacherReachParams(GoalReachParams):
     """Params of `reacher_reach` (defaults: `examples/reacher/specs/reacher.yaml`)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
@@ -125,17 +123,6 @@ class ReacherReachParams(TaskParams):
     history: int = Field(
         default=1, ge=1, description="Policy steps of history the pipeline's warm-start length must cover."
     )
-    seed: int = Field(default=0, description="Seed of the segment and goal draws.")
-    evaluation: bool = Field(
-        default=False,
-        description="Env i starts from segment i mod len(segments), its goal a function of (seed, i) only.",
-    )
-
-    @field_validator("goal_radius", mode="before")
-    @classmethod
-    def _tuple_from_list(cls, value: Any) -> Any:
-        # Resolved specs keep params in JSON form (lists).
-        return tuple(value) if isinstance(value, list) else value
 
     @model_validator(mode="after")
     def _consistent(self) -> ReacherReachParams:
@@ -151,7 +138,7 @@ class ReacherReachParams(TaskParams):
 
 
 @reg.tasks.register("reacher_reach", params=ReacherReachParams)
-class ReacherReach(Task):
+class ReacherReach(GoalReachTask):
     """Reach a goal point with the reacher's fingertip and hold it there, with motor torques.
 
     See the module docstring for the action map, observation, reward, terminations, goals and batteries.
@@ -170,6 +157,7 @@ class ReacherReach(Task):
     """
 
     params: ReacherReachParams
+    point_name = "tip"
 
     def __init__(
         self,
@@ -196,30 +184,16 @@ class ReacherReach(Task):
                 f"are {list(layout.action)}"
             )
         self.tip_columns = [layout.d(p.fk, name) for name in OUTPUTS]
-        self._load_segments(segments)
-        n, dev = num_envs, self.device
-        self.generator = torch.Generator().manual_seed(p.seed)
-        self.goal = torch.zeros(n, 2, device=dev)
-        self.action = torch.zeros(n, self.n_joints, device=dev)
-        self.previous = torch.zeros(n, self.n_joints, device=dev)
-        self.segment = torch.zeros(n, dtype=torch.long, device=dev)
-        self.step_count = torch.zeros(n, dtype=torch.long, device=dev)
-        self.distance = torch.zeros(n, device=dev)
-        self.progress = torch.zeros(n, device=dev)
-        self._evaluation_goals: torch.Tensor | None = None
-
-    def _load_segments(self, segments: Sequence[Segment]) -> None:
-        self.bank = SegmentBank.build(segments, self.layout, "reacher_reach", self.device)
+        self.bank = SegmentBank.build(segments, layout, "reacher_reach", self.device)
         start_q = self.bank.start_state()[:, self.q_columns].cpu()
         #: The fingertip at each segment's start state, by FK (m). Shape: (S, 2).
-        self.start_tip = self.kinematics(start_q).translation[:, 0, :2].float().to(self.device)
+        self.start_point = self.kinematics(start_q).translation[:, 0, :2].float().to(self.device)
+        self.init_goals(2, OUTPUTS)
 
-    # ------------------------------------------------------------------------------------ goals
-
-    def _draw_goals(self, seg: torch.Tensor, generators: Sequence[torch.Generator]) -> torch.Tensor:
+    def draw_goals(self, seg: torch.Tensor, generators: Sequence[torch.Generator]) -> dict[str, torch.Tensor]:
         """One goal per env starting from segments `seg` (shape (n,)), by rejection sampling; (n, 2)."""
         p = self.params
-        start = self.start_tip[seg].cpu()
+        start = self.start_point[seg].cpu()
         low, high = p.goal_radius
 
         def propose(rows: torch.Tensor, u: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -231,53 +205,14 @@ class ReacherReach(Task):
             return torch.linalg.vector_norm(c["goal"] - start[rows, None], dim=-1) >= p.goal_min_distance
 
         drawn = rejection_sample(len(seg), propose, accept, generators, 2, CANDIDATES, MAX_ROUNDS, "goal")
-        return drawn["goal"].to(self.device)
-
-    def _evaluation_goal_table(self) -> torch.Tensor:
-        if self._evaluation_goals is None:
-            seg = torch.arange(self.num_envs, device=self.device) % len(self.segments)
-            self._evaluation_goals = self._draw_goals(seg, env_generators(self.params.seed, self.num_envs))
-        return self._evaluation_goals
-
-    # ------------------------------------------------------------------------------------ contract
-
-    def reset(self, env_ids: torch.Tensor, provider: Provider) -> WarmStart:
-        """Draw a segment and a goal per env in `env_ids` (shape (n,)).
-
-        Returns:
-            The segment's warm start: its history, the derived outputs at its last sample, its regime,
-            scene seed and (when every segment has them) the commands that replay it.
-        """
-        ids = env_ids.to(self.device, torch.long)
-        if self.params.evaluation:
-            seg = ids % len(self.segments)
-            self.goal[ids] = self._evaluation_goal_table()[ids]
-        else:
-            seg = self.bank.draw(len(ids), self.generator)
-            self.goal[ids] = self._draw_goals(seg, [self.generator])
-        self.segment[ids] = seg
-        self.step_count[ids] = 0
-        self.action[ids] = 0.0
-        self.previous[ids] = 0.0
-        self.distance[ids] = torch.linalg.vector_norm(self.goal[ids] - self.start_tip[seg], dim=1)
-        self.progress[ids] = 0.0
-        return self.bank.warm_start(seg)
+        return {"goal": drawn["goal"].to(self.device)}
 
     def process_action(self, raw: torch.Tensor) -> torch.Tensor:
         """u = max_ctrl·tanh(raw), in the layout's action order. (num_envs, joints) → (num_envs, n_action)."""
-        action = torch.tanh(raw.to(self.device, torch.float32))
-        self.previous.copy_(self.action)
-        self.action.copy_(action)
+        action = self.squash(raw)
         out = torch.empty_like(action)
         out[:, self.ctrl_columns] = self.params.max_ctrl * action
         return out
-
-    def after_step(self, provider: Provider) -> None:
-        """Count the step; cache the distance to the goal and its decrease."""
-        self.step_count += 1
-        distance = torch.linalg.vector_norm(self.goal - self._tip(provider), dim=1)
-        self.progress.copy_(self.distance - distance)
-        self.distance.copy_(distance)
 
     def reward(self, provider: Provider) -> torch.Tensor:
         """Distance exp, progress, control and action-rate penalties. Shape: (num_envs,)."""
@@ -290,27 +225,16 @@ class ReacherReach(Task):
     def terminated(self, provider: Provider) -> torch.Tensor:
         """A non-finite state or tip, or a joint faster than `max_speed`."""
         z = provider.z.to(self.device, torch.float32)
-        return nonfinite_rows(z, self._tip(provider)) | (
+        return nonfinite_rows(z, self.point(provider)) | (
             z[:, self.qd_columns].abs() > self.params.max_speed
         ).any(dim=1)
-
-    def truncated(self) -> torch.Tensor:
-        """`max_steps` policy steps have passed. Shape: (num_envs,)."""
-        return self.step_count >= self.max_steps
-
-    def metrics(self) -> dict[str, torch.Tensor]:
-        """ "distance" (m) and "success" (0/1, within success_radius). Shapes: (num_envs,)."""
-        return {
-            "distance": self.distance.clone(),
-            "success": (self.distance < self.params.success_radius).float(),
-        }
 
     def observe(self, provider: Provider) -> torch.Tensor:
         """The observation (see the module docstring). Shape: (num_envs, 4·joints + 6), float32."""
         p = self.params
         z = provider.z.to(self.device, torch.float32)
         q, qd = z[:, self.q_columns], z[:, self.qd_columns]
-        tip = self._tip(provider)
+        tip = self.point(provider)
         parts = [
             torch.cos(q),
             torch.sin(q),
@@ -324,39 +248,20 @@ class ReacherReach(Task):
 
     # ------------------------------------------------------------------------------------ transfer
 
-    def batteries(self) -> tuple[Battery, ...]:
-        """``goals``, and ``hold``: the same starts and goals for twice `max_steps`."""
-        return (Battery("goals"), Battery("hold", overrides={"max_steps": 2 * self.params.max_steps}))
-
     def trace(self, provider: Provider) -> dict[str, torch.Tensor]:
         """Distance, goal and tip (x, y), the joint speed norm and, in the simulator, the limit flag."""
-        tip = self._tip(provider)
         z = provider.z.to(self.device, torch.float32)
-        out = {
-            "distance": torch.linalg.vector_norm(self.goal - tip, dim=1),
-            **{f"goal_{a}": self.goal[:, k] for k, a in enumerate(OUTPUTS)},
-            **{f"tip_{a}": tip[:, k] for k, a in enumerate(OUTPUTS)},
-            "speed": torch.linalg.vector_norm(z[:, self.qd_columns], dim=1),
-        }
-        if self.params.limit_signal is not None:
-            try:
-                limit = provider.signal(self.params.limit_signal)
-            except UsageError:  # a backend without the signal
-                limit = None
-            if limit is not None:
-                out["limit"] = limit.to(self.device, torch.float32)
+        out = {**super().trace(provider), "speed": torch.linalg.vector_norm(z[:, self.qd_columns], dim=1)}
+        limit = optional_signal(provider, self.params.limit_signal)
+        if limit is not None:
+            out["limit"] = limit.to(self.device, torch.float32)
         return out
 
     def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
         """Success (ending within `success_radius`), reached, distances, time to reach, final speed,
         joint-limit steps, the tip path and the goal."""
-        distance, radius = trace["distance"], self.params.success_radius
-        path = np.stack([trace[f"tip_{a}"] for a in OUTPUTS], axis=1)
-        goal = [trace[f"goal_{a}"][0] for a in OUTPUTS]
         return {
-            "status": status,
-            "success": bool(status == "completed" and distance[-1] < radius),
-            **reach_episode_summary(distance, radius, self.dt * self.action_repeat, path, goal),
+            **super().summarize_episode(env, trace, status),
             "final_speed": float(trace["speed"][-1]),
             "limit_steps": int((trace["limit"][1:] > 0).sum()) if "limit" in trace else 0,
         }
@@ -388,6 +293,6 @@ class ReacherReach(Task):
 
     # ------------------------------------------------------------------------------------- helpers
 
-    def _tip(self, provider: Provider) -> torch.Tensor:
+    def point(self, provider: Provider) -> torch.Tensor:
         """The fingertip (m). Shape: (num_envs, 2), float32."""
         return provider.derived[self.params.fk].to(self.device, torch.float32)[:, self.tip_columns]

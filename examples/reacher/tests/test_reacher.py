@@ -301,7 +301,7 @@ def test_evaluation_goals_are_deterministic(
         assert isinstance(task, ReacherReach)
         task.reset(torch.arange(len(starts)), provider)
         goals.append(task.goal.clone())
-        distance = torch.linalg.vector_norm(task.goal - task.start_tip[torch.arange(len(starts))], dim=1)
+        distance = torch.linalg.vector_norm(task.goal - task.start_point[torch.arange(len(starts))], dim=1)
         assert (distance >= 0.05 - 1e-6).all()
     provider.close()
     torch.testing.assert_close(goals[0], goals[1])
