@@ -15,14 +15,9 @@ import numpy as np
 import pytest
 
 from abstractor.spec import load_spec
-from plugins.tasks.planar_goal_reach import (
-    FIGURE8_WAYPOINTS,
-    PAPER_FIGURE8_HALF_WIDTH,
-    PAPER_SUCCESS_RADIUS,
-    STOP_SPEED,
-    PlanarGoalReach,
-    figure8_waypoints,
-)
+from plugins.tasks.planar_goal_reach import PlanarGoalReach
+from plugins.tasks.planar_goal_reach_params import FIGURE8_WAYPOINTS, figure8_waypoints
+from plugins.tasks.planar_goal_reach_report import PAPER_FIGURE8_HALF_WIDTH, PAPER_SUCCESS_RADIUS, STOP_SPEED
 from tests.conftest import ROOT
 from tests.plugins.test_planar_goal_reach import PARAMS, drive, make_task
 from tests.plugins.test_trajectory_tracking import DT

@@ -19,7 +19,8 @@ from abstractor.env.references import Segment, integrate_all
 from abstractor.env.task_env import TaskEnv
 from abstractor.errors import UsageError
 from plugins.derived.planar_pose import PlanarPose
-from plugins.tasks.planar_goal_reach import PlanarGoalReach, PlanarGoalReachParams, figure8_waypoints
+from plugins.tasks.planar_goal_reach import PlanarGoalReach
+from plugins.tasks.planar_goal_reach_params import PlanarGoalReachParams, figure8_waypoints
 from tests.plugins.test_trajectory_tracking import (
     ACTION,
     DT,
