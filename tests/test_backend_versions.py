@@ -27,8 +27,8 @@ PINNED = {
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",
-        "2",
-        "217716ddb6d2bb8de64d777b5f35715cad0fe5b343f6357ddb908a1c80690879",
+        "3",
+        "6c931684f87202ffbcfe721fdccfda451afd4ec35e1de58a60dd68ef3f5da505",
     ),
     "reacher.mujoco": (
         "examples/reacher/abstractor_reacher/backend.py",

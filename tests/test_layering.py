@@ -45,3 +45,14 @@ def test_no_generic_plugin_imports_a_robot_package() -> None:
         for path in files
     }
     assert {path: modules for path, modules in offenders.items() if modules} == {}
+
+
+LINE_LIMIT = 400
+
+
+def test_no_module_of_the_core_or_the_plugins_is_over_400_lines() -> None:
+    files = sorted([*(ROOT / "abstractor").rglob("*.py"), *(ROOT / "plugins").rglob("*.py")])
+    lengths = {
+        str(path.relative_to(ROOT)): len(path.read_text(encoding="utf-8").splitlines()) for path in files
+    }
+    assert {path: lines for path, lines in lengths.items() if lines > LINE_LIMIT} == {}
