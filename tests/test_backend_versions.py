@@ -28,7 +28,7 @@ PINNED = {
     "mujoco.tracked": (
         "plugins/tracked/backend.py",
         "3",
-        "6c931684f87202ffbcfe721fdccfda451afd4ec35e1de58a60dd68ef3f5da505",
+        "f622fc747bb33274ae81492ccc9b21b6d1b8a853070888c1475517d25006a85e",
     ),
     "reacher.mujoco": (
         "examples/reacher/abstractor_reacher/backend.py",

@@ -1,20 +1,11 @@
 """Backend `mujoco.tracked`: an M113-class tracked vehicle with a 4-DOF arm on flat ground.
 
-Two regime modes. In "drive" the vehicle skid-steers on its road-wheel track model (see
-`plugins.tracked.mjcf`: five suspended road wheels per side, coupled into one belt, with a
-track-ground shear law applied per physics step) and the arm is fixed at HOME; in "reach" the vehicle
-is fixed at its ride height and the arm tracks joint targets through PD position actuators
-(τ = clip(KP·(q_cmd − q) − KD·q̇, ±TORQUE_LIMIT), the damping integrated implicitly). A reach step
-ends the episode (terminated) at the first penetrating contact of an arm geom or when a joint comes
-within 1e-3 rad of its limit; every step reports unstable on a non-finite or huge state or a rollover.
-
-Driveline (Chrono's SimpleTrackDriveline with a power-limited engine map): per physics step each
-sprocket gets T = throttle · min(T_max, P_side / |ω_sprocket|), faded out at the governor speed
-(`M113.side_drive_torque`); steering s > 0 turns left: the inner (left) sprocket torque is scaled by
-(1 − |s|) and, for |s| > 0.5, the inner track is also braked with 2·(|s| − 0.5) of the maximum brake
-torque. The brake pedal brakes both sprockets with up to 10 000 N·m each. Brakes are dry friction on
-the road-wheel spin joints (MuJoCo frictionloss, which holds the vehicle at rest without chatter);
-rolling resistance (load-proportional, smoothed Coulomb) and aerodynamic drag are applied forces.
+Two regime modes, two simulators: in "drive" (`plugins.tracked.drive.DriveSim`) the vehicle
+skid-steers on its road-wheel track model and the arm is fixed at HOME; in "reach"
+(`plugins.tracked.reach.ReachSim`) the vehicle is fixed at its ride height and the arm tracks joint
+targets through PD position actuators, a step ending the episode at the first penetrating arm contact
+or a joint at its limit. Every step reports unstable on a non-finite or huge state or a rollover
+(`plugins.tracked.sim.TrackedSim`).
 """
 
 from __future__ import annotations
