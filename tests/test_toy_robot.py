@@ -233,7 +233,7 @@ def _param_names(model: type) -> set[str]:
 def test_the_toy_params_share_no_names_with_the_shipped_ones() -> None:
     """Apart from the `TaskParams` contract, the toy's names are its own (so the core cannot read them by name)."""
     from abstractor.contracts.task import TaskParams
-    from plugins.tasks.arm_reach import ArmReachParams
+    from plugins.tasks.arm_reach_params import ArmReachParams
     from plugins.tasks.planar_goal_reach_params import PlanarGoalReachParams
 
     toy_task = {"angle", "spin", "torque", "goal_rad", "gain_nm", "episode_len"}

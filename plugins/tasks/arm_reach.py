@@ -36,13 +36,11 @@ ends it) and, optionally, with a shield, when κ(q) < 0 (`terminate_on_collision
 κ counts the shield's 0.2 m padding of the vehicle box, so in the simulator it ended episodes that
 touched nothing); it truncates after `max_steps`.
 
-Goals. A goal is a configuration drawn uniformly within the joint limits shrunk by `goal_margin`,
-mapped by the forward kinematics of `model` (`tool_frame` and `tool_offset`). It is kept when
-its tool point lies at least `goal_min_distance` from the start's and, with a shield attached, its
-clearance κ exceeds `goal_clearance`; otherwise it is drawn again. Training resets draw from one
-`torch.Generator` seeded by `seed`. With `evaluation: true` env i always starts from segment
-i mod len(segments) and its goal is drawn by a generator seeded by (seed, i) alone: the same env
-index gets the same goal in every battery of that seed.
+Goals. A goal is a configuration within the joint limits placed by the arm's forward kinematics,
+far enough from the start and, with a shield, clear enough (`plugins.tasks.arm_reach_goals`). Training
+resets draw from one `torch.Generator` seeded by `seed`. With `evaluation: true` env i always starts
+from segment i mod len(segments) and its goal is drawn by a generator seeded by (seed, i) alone: the
+same env index gets the same goal in every battery of that seed.
 
 Resets warm-start from the segments like `trajectory_tracking`: the first `h = segment.history`
 samples, the derived outputs at sample h − 1, the regime, scene seed and (when every segment has
@@ -53,202 +51,37 @@ policy is not trapped behind a held setpoint it cannot leave. `reference_s` and 
 the segments the pipeline cuts (warm-start length max(model context, history·action_repeat) + 1,
 then `reference_s` of data).
 
-Transfer batteries: `goals` under the spec's shield, and the same goals (same seed, same envs)
-under the other rejection rule, `goals_hold` (the paper's: hold the setpoint) or, when the spec's
-fallback already is `hold`, `goals_project`; both share the summary columns.
+Transfer batteries: `goals` under the spec's shield and under the other rejection rule, as
+`plugins.tasks.arm_reach_report` says.
 """
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel
 
 from abstractor import registry as reg
 from abstractor.contracts.env import Layout, Provider, Segment, WarmStart
-from abstractor.contracts.kinematics import KinematicTree, point_positions, tree_from_file
-from abstractor.contracts.kit import (
-    SegmentBank,
-    action_rate_l2,
-    env_generators,
-    exp_kernel,
-    finite_or_zero,
-    nonfinite_rows,
-    per_regime_summary,
-    reach_episode_summary,
-    reach_paths_figure,
-    rejection_sample,
-)
+from abstractor.contracts.kinematics import point_positions
+from abstractor.contracts.kit import SegmentBank, action_rate_l2, exp_kernel, nonfinite_rows
 from abstractor.contracts.shield import Shield
-from abstractor.contracts.task import (
-    Battery,
-    Task,
-    TaskParams,
-    derived_problems,
-    finite_or_none,
-    missing_names,
-    unknown_names,
-)
+from abstractor.contracts.task import Battery, Task
 from abstractor.errors import UsageError
-
-POSITION_OUTPUTS = ("x", "y", "z")
-CANDIDATES = 32
-"""Goal candidates drawn per env and round of the rejection sampler."""
-MAX_ROUNDS = 200
-
-
-class ArmReachParams(TaskParams):
-    """Params of `arm_reach`: the arm's channels and model, then the task's rules (defaults: `specs/arm.yaml`'s)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-    q: list[str] = Field(
-        min_length=1, description="Joint-angle state channels (rad), in the model's joint order."
-    )
-    qd: list[str] = Field(min_length=1, description="Joint-speed state channels (rad/s), in the order of q.")
-    setpoint: list[str] = Field(
-        min_length=1,
-        description="Action channels of the joint setpoints (rad), in the order of q; they must be every "
-        "action channel of the layout.",
-    )
-    fk: str = Field(default="ee", description="Derived entry with outputs x, y, z: the tool position (m).")
-    model: str = Field(
-        description="The arm's URDF or MJCF, as `pinocchio_fk` reads it (package://, python://module:function "
-        "or a path): goals are drawn as configurations and placed by its forward kinematics."
-    )
-    tool_frame: str = Field(description="The model frame (a link or body) carrying the tool centre point.")
-    tool_offset: list[float] = Field(
-        default_factory=lambda: [0.0, 0.0, 0.0], description="The tool centre point in `tool_frame` (m)."
-    )
-    max_delta: list[float] = Field(
-        description="Largest setpoint change per policy step per joint (rad): Δq = tanh(raw)·max_delta.",
-    )
-    lower: list[float] | None = Field(
-        default=None, description="Lower joint limits (rad); default the model's."
-    )
-    upper: list[float] | None = Field(
-        default=None, description="Upper joint limits (rad); default the model's."
-    )
-    setpoint_margin: float = Field(
-        default=0.15,
-        ge=0,
-        description="The setpoint stays this far inside the joint limits (rad): room for the PD's overshoot "
-        "and sag, and the range the excitation's commands covered.",
-    )
-    limit_tolerance: float = Field(
-        default=1e-3,
-        ge=0,
-        description="A joint this close to its limit (rad) is a limit hit (the simulator's own end condition).",
-    )
-    terminate_at_limits: bool = Field(default=True, description="Terminate at a joint-limit hit.")
-    terminate_on_collision: bool = Field(
-        default=False,
-        description="With a shield: terminate when the clearance κ(q) of the state is negative (conservative: "
-        "κ includes the shield's padding of the vehicle box).",
-    )
-    goal_margin: float = Field(
-        default=0.25,
-        ge=0,
-        description="Goal configurations are drawn this far inside the joint limits (rad).",
-    )
-    goal_clearance: float = Field(
-        default=0.05, description="With a shield: a goal configuration needs clearance κ above this (m)."
-    )
-    goal_min_distance: float = Field(
-        default=0.15, ge=0, description="A goal lies at least this far from the start's tool position (m)."
-    )
-    success_radius: float = Field(
-        default=0.05,
-        gt=0,
-        description="Success (the transfer summaries): the tool within this of the goal (m).",
-    )
-    bonus_radius: float | None = Field(
-        default=None,
-        gt=0,
-        description="Radius of the success bonus and of the termination at the goal (m); None: success_radius.",
-    )
-    success_bonus: float = Field(
-        default=150.0, ge=0, description="Reward on the step the tool comes within the bonus radius."
-    )
-    distance_scale: float = Field(default=0.15, gt=0, description="Scale of the exp(−d / s) term (m).")
-    action_rate_weight: float = Field(default=0.02, ge=0, description="w_Δa of the ‖Δ tanh(raw)‖² penalty.")
-    progress_weight: float = Field(
-        default=0.0,
-        ge=0,
-        description="w_p of the progress term w_p·(d_{t−1} − d_t) (m⁻¹); 0: the paper's reward.",
-    )
-    shield_penalty: float = Field(
-        default=0.5,
-        ge=0,
-        description="Penalty per shield rejection: half the best step reward, so leaning on the shield costs "
-        "more than standing still earns.",
-    )
-    velocity_scale: float = Field(default=2.0, gt=0, description="Joint-speed observation scale (rad/s).")
-    position_scale: float = Field(
-        default=2.0, gt=0, description="Goal and tool-position observation scale (m)."
-    )
-    error_scale: float = Field(default=0.5, gt=0, description="Goal-minus-tool observation scale (m).")
-    action_repeat: int = Field(default=1, ge=1, description="Model steps one policy action is held for.")
-    max_steps: int = Field(default=200, ge=1, description="Policy steps before an episode is truncated.")
-    reference_s: float = Field(
-        default=0.2,
-        gt=0,
-        description="Seconds of each segment after its warm-start history (the pipeline cuts segments with it).",
-    )
-    history: int = Field(
-        default=1, ge=1, description="Policy steps of history the pipeline's warm-start length must cover."
-    )
-    seed: int = Field(default=0, description="Seed of the segment and goal draws.")
-    evaluation: bool = Field(
-        default=False,
-        description="Env i starts from segment i mod len(segments), its goal a function of (seed, i) only.",
-    )
-
-    def tool_tree(self) -> KinematicTree:
-        """The forward kinematics of `tool_frame` (joints in the model's order, which is q's)."""
-        return _tool_tree(self.model, self.tool_frame)
-
-    def limits(self) -> tuple[list[float], list[float]]:
-        """The joint limits (rad): `lower` and `upper`, or the model's where they are not given."""
-        c = self.tool_tree().constants
-        lower = self.lower if self.lower is not None else [float(v) for v in c.lower]
-        upper = self.upper if self.upper is not None else [float(v) for v in c.upper]
-        return lower, upper
-
-    @model_validator(mode="after")
-    def _consistent(self) -> ArmReachParams:
-        n = len(self.q)
-        joints = self.tool_tree().constants.joints
-        if len(joints) != n:
-            raise ValueError(
-                f"q names {n} channels but the model {self.model} has {len(joints)} joints {list(joints)}"
-            )
-        lower, upper = self.limits()
-        sizes: dict[str, list[str] | list[float]] = {
-            "qd": self.qd, "setpoint": self.setpoint, "max_delta": self.max_delta, "lower": lower, "upper": upper,
-        }  # fmt: skip
-        wrong = {k: len(v) for k, v in sizes.items() if len(v) != n}
-        if wrong:
-            raise ValueError(f"{sorted(wrong)} need one entry per joint of q ({n}), got {wrong}")
-        if len(self.tool_offset) != 3:
-            raise ValueError(f"tool_offset must have 3 entries (x, y, z), got {len(self.tool_offset)}")
-        if any(d <= 0 for d in self.max_delta):
-            raise ValueError(f"max_delta must be positive, got {self.max_delta}")
-        for margin, what in ((self.setpoint_margin, "setpoint_margin"), (self.goal_margin, "goal_margin")):
-            if any(lo + margin >= hi - margin for lo, hi in zip(lower, upper, strict=True)):
-                raise ValueError(f"{what} {margin} leaves no room inside the joint limits")
-        return self
-
-
-@functools.cache
-def _tool_tree(model: str, frame: str) -> KinematicTree:
-    """One `KinematicTree` per (model, frame): validation, limits and the task share it."""
-    return tree_from_file(model, [frame])
+from plugins.tasks import arm_reach_report as report
+from plugins.tasks.arm_reach_goals import draw_goals, evaluation_goals
+from plugins.tasks.arm_reach_params import (
+    POSITION_OUTPUTS,
+    ArmReachParams,
+    channel_problems,
+    observation,
+    observation_parts,
+    setpoint_processing,
+)
 
 
 @reg.tasks.register("arm_reach", params=ArmReachParams)
@@ -354,44 +187,15 @@ class ArmReach(Task):
     def _draw_goals(
         self, seg: torch.Tensor, generators: Sequence[torch.Generator]
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One goal per env starting from segments `seg`, by rejection sampling (see the module docstring).
-
-        Args:
-            seg: Segment of each env. Shape: (n,).
-            generators: One generator for all rows, or one per row.
-
-        Returns:
-            Goal points (m), shape (n, 3), and their configurations (rad), shape (n, joints).
-
-        Raises:
-            UsageError: no valid goal after `MAX_ROUNDS` rounds of `CANDIDATES` draws.
-        """
-        p = self.params
-        start = self.start_position[seg].cpu()
-        low = self.lower.cpu() + p.goal_margin
-        span = self.upper.cpu() - p.goal_margin - low
-        j = self.n_joints
-
-        def propose(rows: torch.Tensor, u: torch.Tensor) -> dict[str, torch.Tensor]:
-            q = low + u * span
-            return {"goal": self.tool_position(q.reshape(-1, j)).reshape(len(rows), -1, 3), "q": q}
-
-        def accept(rows: torch.Tensor, c: dict[str, torch.Tensor]) -> torch.Tensor:
-            ok = torch.linalg.vector_norm(c["goal"] - start[rows, None], dim=-1) >= p.goal_min_distance
-            if self.shield is not None:
-                ok &= self.shield.clearance(c["q"].reshape(-1, j)).reshape(len(rows), -1) > p.goal_clearance
-            return ok
-
-        what = "goal (goal_margin, goal_clearance and goal_min_distance leave almost no valid configuration)"
-        drawn = rejection_sample(len(seg), propose, accept, generators, j, CANDIDATES, MAX_ROUNDS, what)
-        return drawn["goal"].to(self.device), drawn["q"].to(self.device)
+        """One goal per env starting from segments `seg` (shape (n,)), by `draw_goals`."""
+        p, start, fk = self.params, self.start_position[seg], self.tool_position
+        return draw_goals(p, start, self.lower, self.upper, fk, self.shield, generators, self.device)
 
     def _evaluation_goal_table(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Goal (and its configuration) of every env in evaluation mode, drawn once, each from a
-        generator seeded by (seed, env)."""
+        """Goal (and its configuration) of every env in evaluation mode, drawn once (`evaluation_goals`)."""
         if self._evaluation_goals is None:
-            seg = torch.arange(self.num_envs, device=self.device) % len(self.segments)
-            self._evaluation_goals = self._draw_goals(seg, env_generators(self.params.seed, self.num_envs))
+            seed, n, draw = self.params.seed, self.num_envs, self._draw_goals
+            self._evaluation_goals = evaluation_goals(seed, n, len(self.segments), draw, self.device)
         return self._evaluation_goals
 
     # ------------------------------------------------------------------------------------ contract
@@ -400,13 +204,7 @@ class ArmReach(Task):
         """Use `shield` to filter setpoints, screen goals and observe the clearance."""
         super().attach_shield(shield)
         self._evaluation_goals = None
-        params = getattr(shield, "params", None)
-        box_min, box_max = getattr(params, "vehicle_box_min", None), getattr(params, "vehicle_box_max", None)
-        ground_z = getattr(params, "ground_z", None)
-        self._scene = {
-            **({"box_min": list(box_min), "box_max": list(box_max)} if box_min and box_max else {}),
-            **({"ground_z": float(ground_z)} if ground_z is not None else {}),
-        }
+        self._scene = report.shield_scene(shield)
 
     def reset(self, env_ids: torch.Tensor, provider: Provider) -> WarmStart:
         """Draw a segment and a goal per env in `env_ids` (shape (n,)); restart the setpoint.
@@ -443,44 +241,18 @@ class ArmReach(Task):
     @classmethod
     def layout_problems(cls, params: BaseModel, layout: Layout) -> list[tuple[str, str]]:
         """The joint state channels, the setpoints (every action channel) and the FK entry."""
-        p = params
-        assert isinstance(p, ArmReachParams)
-        problems = unknown_names("q", p.q, layout.state, "state channel")
-        problems += unknown_names("qd", p.qd, layout.state, "state channel")
-        problems += unknown_names("setpoint", p.setpoint, layout.action, "action channel")
-        problems += missing_names("setpoint", layout.action, p.setpoint, "action channel")
-        return problems + derived_problems("fk", p.fk, layout, POSITION_OUTPUTS)
+        assert isinstance(params, ArmReachParams)
+        return channel_problems(params, layout)
 
     def observation_layout(self) -> list[tuple[str, int, str]]:
         """The eight parts of the observation (see the module docstring)."""
-        p, j = self.params, self.n_joints
-        return [
-            ("q", j, "joint angles, (q - mid) / half of the joint limits"),
-            ("qd", j, f"joint rates / {p.velocity_scale} rad/s"),
-            ("setpoint", j, "the joint setpoint, (q_cmd - mid) / half of the joint limits"),
-            ("goal", 3, f"goal position / {p.position_scale} m"),
-            ("tool", 3, f"end-effector position (forward kinematics) / {p.position_scale} m"),
-            ("goal_error", 3, f"goal minus end-effector position / {p.error_scale} m"),
-            (
-                "clearance",
-                1,
-                "the shield's clearance observation, clamped to [-1, 1] / 0.5 (0 without a shield)",
-            ),
-            ("action", j, "the last tanh(raw action)"),
-        ]
+        return observation_parts(self.params)
 
     def action_processing(self) -> dict[str, Any]:
         """Incremental setpoints, clipped to the joint limits less the margin; the shield filters after."""
-        return {
-            "squash": "tanh",
-            "mode": "incremental",
-            "columns": list(self.setpoint_columns),
-            "mean": [0.0] * self.n_joints,
-            "scale": finite_or_none(self.max_delta),
-            "low": finite_or_none(self.setpoint_low),
-            "high": finite_or_none(self.setpoint_high),
-            "rate_limit": [None] * self.n_joints,
-        }
+        return setpoint_processing(
+            self.setpoint_columns, self.max_delta, self.setpoint_low, self.setpoint_high
+        )
 
     def process_action(self, raw: torch.Tensor) -> torch.Tensor:
         """Accumulate tanh(raw)·max_delta into the setpoint, clip it, filter it through the shield.
@@ -558,118 +330,39 @@ class ArmReach(Task):
             if self.shield is not None
             else torch.zeros_like(self.distance)
         )
-        parts = [
-            (q - self.mid) / self.half,
-            qd / p.velocity_scale,
-            (self.setpoint - self.mid) / self.half,
-            self.goal / p.position_scale,
-            tool / p.position_scale,
-            (self.goal - tool) / p.error_scale,
-            kappa[:, None],
-            self.tanh_action,
-        ]
-        obs = torch.cat(parts, dim=1)
-        return finite_or_zero(obs)
+        return observation(
+            p, self.mid, self.half, q, qd, self.setpoint, self.goal, tool, kappa, self.tanh_action
+        )
 
     # ------------------------------------------------------------------------------------ transfer
 
     def batteries(self) -> tuple[Battery, ...]:
-        """`goals` under the spec's shield, and the same goals under the other rejection rule.
-
-        With a shield whose params have a `fallback` (`fk_box_clearance`), the second battery swaps it:
-        `goals_hold` (the paper's rule: hold the setpoint) when the spec's fallback is not `hold`, else
-        `goals_project`, so both rules are always measured. Without such a shield: `goals` only.
-        """
-        own = getattr(self.shield.params, "fallback", None) if self.shield is not None else None
-        if own is None:
-            return (Battery("goals"),)
-        other = "project" if own == "hold" else "hold"
-        return (Battery("goals"), Battery(f"goals_{other}", shield_overrides={"fallback": other}))
+        """`goals` under the spec's shield, and the same goals under the other rule (`transfer_batteries`)."""
+        return report.transfer_batteries(self.shield)
 
     def trace(self, provider: Provider) -> dict[str, torch.Tensor]:
-        """Distance, goal and tool xyz, the rejected and joint-limit flags, and "contacts" where the
-        provider has the raw signal `arm.contacts`. Shapes: (num_envs,)."""
+        """Distance, goal and tool xyz, rejected and joint-limit flags, "contacts" (`episode_trace`)."""
         tool = self._tool(provider)
         q = provider.z.to(self.device, torch.float32)[:, self.q_columns]
-        out = {
-            "distance": torch.linalg.vector_norm(self.goal - tool, dim=1),
-            **{f"goal_{a}": self.goal[:, k] for k, a in enumerate(POSITION_OUTPUTS)},
-            **{f"ee_{a}": tool[:, k] for k, a in enumerate(POSITION_OUTPUTS)},
-            "rejected": self.rejected.float(),
-            "limit": self._at_limit(q).float(),
-        }
-        contacts = provider.signal("arm.contacts")
-        if contacts is not None:
-            out["contacts"] = contacts.to(self.device, torch.float32)
-        return out
+        limit = self._at_limit(q)
+        return report.episode_trace(
+            self.goal, tool, self.rejected, limit, provider.signal("arm.contacts"), self.device
+        )
 
     def summarize_episode(self, env: int, trace: dict[str, np.ndarray], status: str) -> dict[str, Any]:
-        """Success, distances, time to success, contacts, limit violations, rejections, the tool path.
-
-        A contact (limit) counts when a step reports `arm.contacts` > 0 (a joint at its limit) or the
-        simulator ended the episode for one ("ended: contact: …", "ended: joint limit: …").
-        """
-        distance = trace["distance"]
-        ended = status.startswith("ended:")
-        contact_steps = int((trace["contacts"][1:] > 0).sum()) if "contacts" in trace else 0
-        if ended and "contact" in status:
-            contact_steps = max(contact_steps, 1)
-        limit_steps = int((trace["limit"][1:] > 0).sum())
-        if ended and "limit" in status:
-            limit_steps = max(limit_steps, 1)
-        path = np.stack([trace[f"ee_{a}"] for a in POSITION_OUTPUTS], axis=1)
-        goal = [trace[f"goal_{a}"][0] for a in POSITION_OUTPUTS]
-        reach = reach_episode_summary(
-            distance, self.params.success_radius, self.dt * self.action_repeat, path, goal
-        )
-        reach["success"] = reach.pop(
-            "reached"
-        )  # success: any step within the radius (the episode ends there)
-        reach["time_to_success_s"] = reach.pop("time_to_reach_s")
-        return {
-            "status": status,
-            **reach,
-            "contact_steps": contact_steps,
-            "limit_violations": limit_steps,
-            "rejections": int(trace["rejected"][1:].sum()),
-            **({"scene": self._scene} if self._scene else {}),
-        }
+        """Success, distances, time to success, contacts, limits, rejections, the path (`episode_summary`)."""
+        return report.episode_summary(self.params, self.dt, self.action_repeat, self._scene, trace, status)
 
     def summarize_battery(self, battery: str, episodes: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-        """Per regime: goals, successes and rate, medians of final / closest distance and time to success,
-        total contact steps (``contacts``), limit violations and shield rejections."""
-        medians = ("final_distance", "closest_distance", "time_to_success_s")
-        sums = ("contact_steps", "limit_violations", "rejections")
-        out = per_regime_summary(episodes, medians=medians, sums=sums)
-        for row in out.values():
-            row["contacts"] = row.pop("contact_steps")
-        return out
+        """Per regime: successes, median distances and times, contacts, limits, rejections (`battery_summary`)."""
+        return report.battery_summary(episodes)
 
     @classmethod
     def figures(
         cls, battery: str, episodes: list[dict[str, Any]], summary: dict[str, dict[str, float]], out: Path
     ) -> list[Path]:
-        """Tool paths with their goals, side view (x–z) and top view (x–y); success green, failure red.
-
-        The shield's obstacle box (grey) and ground (grey line), when the episodes carry them (`scene`),
-        are drawn for orientation.
-        """
-        import matplotlib.pyplot as plt
-
-        scene: dict[str, Any] = next((e["scene"] for e in episodes if e.get("scene")), {})
-
-        def obstacles(axes: Sequence[Any]) -> None:
-            if "box_min" in scene and "box_max" in scene:
-                (x0, y0, z0), (x1, y1, z1) = scene["box_min"], scene["box_max"]
-                for ax, (lo, hi) in zip(axes, (((x0, z0), (x1, z1)), ((x0, y0), (x1, y1))), strict=True):
-                    ax.add_patch(plt.Rectangle(lo, hi[0] - lo[0], hi[1] - lo[1], color="0.85", zorder=0))
-            if scene.get("ground_z") is not None:
-                axes[0].axhline(scene["ground_z"], color="0.5", linewidth=1.0, zorder=0)
-
-        views = [(0, 2, "side", "x (m),z (m)"), (0, 1, "top", "x (m),y (m)")]
-        path_png = Path(out) / f"{battery}_reach_paths.png"
-        title = f"{battery}: tool paths to goals (x)"
-        return [reach_paths_figure(path_png, title, episodes, summary, views, obstacles, size=(11, 4.8))]
+        """Tool paths with their goals, side and top view, and the shield's scene (`paths_figure`)."""
+        return report.paths_figure(battery, episodes, summary, out)
 
     # ------------------------------------------------------------------------------------- helpers
 
