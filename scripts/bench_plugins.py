@@ -4,8 +4,10 @@
 
 Each figure comes with a baseline measured in the same run, so the ratio means something on a busy
 machine: the tracked backend against bare `mj_step` on a copy of its own model and state (the cost of
-the backend's Python around the physics), float32 FK against float64, and the shield's `filter` against
-one `clearance` call (about `checks` of them). Every timing is the best of `--repeats` after a warm-up.
+the backend's Python around the physics), float32 FK against float64, the shield's `filter` against
+one `clearance` call (about `checks` of them), its compiled clearance terms against its torch code, and
+its `project` fallback against checking every candidate. Every timing is the best of `--repeats` after
+a warm-up.
 """
 
 from __future__ import annotations
@@ -99,6 +101,15 @@ def fk_shield(envs: int, repeats: int) -> None:
         filtering = best_of(repeats, lambda b=batch: guard.filter(b, b + 0.05))
         print(f"fk_box_clearance at {envs} envs, {dtype}: clearance {clearance * 1e3:.1f} ms, filter "
               f"({guard.params.checks} checks) {filtering * 1e3:.1f} ms (filter/clearance {filtering / clearance:.1f})")  # fmt: skip
+    batch = q.float()
+    compiled = best_of(repeats, lambda: guard.clearance(batch))
+    kernel, guard.compiled = guard.compiled, None
+    plain = best_of(repeats, lambda: guard.clearance(batch))
+    guard.compiled = kernel
+    print(
+        f"fk_box_clearance clearance at {envs} envs, float32: compiled terms {compiled * 1e3:.1f} ms, "
+        f"torch terms {plain * 1e3:.1f} ms ({plain / compiled:.2f}x)"
+    )
     params = FkBoxClearanceParams.model_validate(shield_params(fallback="project"))
     current = q.float()
     proposed = current + 0.3 * torch.tensor(rng.normal(size=current.shape), dtype=torch.float32)

@@ -69,6 +69,7 @@ from abstractor.contracts.kinematics import KinematicTree, load_model, resolve_m
 from abstractor.contracts.shield import Shield
 from abstractor.errors import UsageError
 from plugins.shields.box_geometry import arm_geometry, box_samples, box_sdf_min
+from plugins.shields.clearance_kernel import CompiledTerms, KernelGeometry
 from plugins.shields.fk_clearance_params import FkBoxClearanceParams
 
 
@@ -136,6 +137,13 @@ class FkBoxClearance(Shield):
             "upper": torch.as_tensor(geometry.upper, dtype=torch.float64),
         }
         self._cache: dict[tuple[torch.dtype, torch.device], dict[str, torch.Tensor]] = {}
+        kinds = [0 if n in params.mounted_links else 1 if n in params.proximal_links else 2 for n in names]
+        self.compiled: CompiledTerms | None = CompiledTerms(KernelGeometry(
+            self.samples, self.point_link, np.array(kinds)[self.point_link], np.array([j for _, j in pairs]),
+            np.array([self._slices[i].start for i, _ in pairs]), np.array([self._slices[i].stop for i, _ in pairs]),
+            center, half, (lo + hi) / 2, (hi - lo) / 2 + self.proximal_pad, (hi - lo) / 2 + params.vehicle_pad,
+            params.ground_z))  # fmt: skip
+        """The CPU terms compiled (`clearance_kernel`); None: always the torch code."""
 
     def _runs(self, links: list[int]) -> list[slice]:
         """The sample points of `links` as slices of consecutive links (the points are stored link by link)."""
@@ -193,7 +201,12 @@ class FkBoxClearance(Shield):
         return points.permute(1, 2, 0), rotation, translation
 
     def clearance_terms(self, setpoint: torch.Tensor) -> dict[str, torch.Tensor]:
-        """κ_ground, κ_vehicle and κ_self (m), each of shape (batch,)."""
+        """κ_ground, κ_vehicle and κ_self (m), each of shape (batch,): compiled on a CPU outside autograd."""
+        if self.compiled is not None and setpoint.device.type == "cpu" and not setpoint.requires_grad:
+            self._check(setpoint, "q")
+            pose = self.kinematics(setpoint)
+            terms = self.compiled(pose.rotation, pose.translation)
+            return {"ground": terms[:, 0], "vehicle": terms[:, 1], "self": terms[:, 2]}
         c = self._constants(setpoint)
         params = self.params
         assert isinstance(params, FkBoxClearanceParams)

@@ -647,3 +647,25 @@ def test_misuse_is_reported() -> None:
     with pytest.raises(ValueError, match="differ"):
         guard.filter(torch.zeros(2, 4), torch.zeros(3, 4))
     assert LINK_NAMES[0] == "shoulder"
+
+
+def test_the_compiled_terms_equal_the_torch_code() -> None:
+    """On a CPU outside autograd the terms come from `clearance_kernel`; the torch code (a GPU, gradients)
+    gives the same numbers."""
+    guard = shield()
+    assert guard.compiled is not None
+    q = q64(*random_configurations(2000, seed=21), HOME, GROUND_DIVE, ONTO_THE_HULL, FOLDED_TOO_FAR)
+    for dtype, tolerance in ((torch.float64, 1e-12), (torch.float32, 2e-6)):
+        compiled = guard.clearance_terms(q.to(dtype))
+        kernel, guard.compiled = guard.compiled, None
+        plain = guard.clearance_terms(q.to(dtype))
+        guard.compiled = kernel
+        for term in ("ground", "vehicle", "self"):
+            assert compiled[term].dtype == dtype and compiled[term].shape == (len(q),)
+            torch.testing.assert_close(compiled[term], plain[term], rtol=0, atol=tolerance)
+    assert (compiled["vehicle"] < 0).any() and (compiled["ground"] < 0).any()  # collisions among them
+    # Gradients take the torch code (finite away from contact: the box distance's is NaN inside a box).
+    clear = q[guard.clearance(q) > 0.05][:8]
+    needs_grad = clear.clone().requires_grad_(True)
+    guard.clearance(needs_grad).sum().backward()
+    assert len(clear) == 8 and needs_grad.grad is not None and torch.isfinite(needs_grad.grad).all()
