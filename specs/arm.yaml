@@ -102,8 +102,8 @@ learner:
   plugin: rsl_rl.ppo
   # CPU-sized: 256 envs, 500 iterations, the learner's default [512, 256, 128] networks (the paper's 4096,
   # 1500 and [256, 128, 64] are in `paper`); the paper's PPO settings otherwise. On one core of a 2-core
-  # machine an iteration took 16.6 s (2.3 h for 500; 2026-12-17): the shield's `project` filter costs
-  # about 340 ms per call at 256 envs (`scripts/bench_plugins.py`), most of the collection time.
+  # machine, the other core busy, an iteration takes about 12.8 s (1.8 h for 500; 2026-12-18): 6.1 s of
+  # env steps, the shield's compiled `project` filter 3.2 s of them, and 5.8 s of PPO update.
   num_envs: 256
   references_per_regime: 200
   params:
