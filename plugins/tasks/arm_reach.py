@@ -67,13 +67,14 @@ from pydantic import BaseModel
 
 from abstractor import registry as reg
 from abstractor.contracts.env import Layout, Provider, Segment, WarmStart
+from abstractor.contracts.goal_reach import GoalReachTask
 from abstractor.contracts.kinematics import point_positions
 from abstractor.contracts.kit import SegmentBank, action_rate_l2, exp_kernel, nonfinite_rows
 from abstractor.contracts.shield import Shield
-from abstractor.contracts.task import Battery, Task
+from abstractor.contracts.task import Battery
 from abstractor.errors import UsageError
 from plugins.tasks import arm_reach_report as report
-from plugins.tasks.arm_reach_goals import draw_goals, evaluation_goals
+from plugins.tasks.arm_reach_goals import draw_goals
 from plugins.tasks.arm_reach_params import (
     POSITION_OUTPUTS,
     ArmReachParams,
@@ -85,7 +86,7 @@ from plugins.tasks.arm_reach_params import (
 
 
 @reg.tasks.register("arm_reach", params=ArmReachParams)
-class ArmReach(Task):
+class ArmReach(GoalReachTask):
     """Reach a goal point with an arm's tool by moving an absolute joint setpoint (the paper's arm task).
 
     See the module docstring for the action map, observation, reward, terminations, goals and resets.
@@ -112,8 +113,8 @@ class ArmReach(Task):
     """
 
     params: ArmReachParams
-    raw_squash = "tanh"  # process_action squashes with tanh
     uses_shield = True
+    point_name = "tool"
 
     def __init__(
         self,
@@ -144,21 +145,13 @@ class ArmReach(Task):
         self.setpoint_low, self.setpoint_high = self.lower + p.setpoint_margin, self.upper - p.setpoint_margin
         self.max_delta = row(p.max_delta)
         self.bonus_radius = p.success_radius if p.bonus_radius is None else p.bonus_radius
-        self.generator = torch.Generator().manual_seed(p.seed)
-        self.goal = torch.zeros(n, 3, device=dev)
+        self.init_goals(3, POSITION_OUTPUTS)
         self.goal_q = torch.zeros(n, j, device=dev)
         self.setpoint = torch.zeros(n, j, device=dev)
-        self.tanh_action = torch.zeros(n, j, device=dev)
-        self.previous_tanh = torch.zeros(n, j, device=dev)
-        self.segment = torch.zeros(n, dtype=torch.long, device=dev)
-        self.step_count = torch.zeros(n, dtype=torch.long, device=dev)
-        self.distance = torch.zeros(n, device=dev)
-        self.progress = torch.zeros(n, device=dev)
         self.success = torch.zeros(n, dtype=torch.bool, device=dev)
         self.rejected = torch.zeros(n, dtype=torch.bool, device=dev)
         self.clearance = torch.zeros(n, device=dev)
         self.fresh = torch.ones(n, dtype=torch.bool, device=dev)  # reset since the last clearance update
-        self._evaluation_goals: tuple[torch.Tensor, torch.Tensor] | None = None
         #: The attached shield's obstacle box and ground, for the figures (empty without a shield).
         self._scene: dict[str, Any] = {}
 
@@ -180,23 +173,15 @@ class ArmReach(Task):
         #: Joint angles at each segment's start state (rad). Shape: (S, joints).
         self.start_q = self.bank.start_state()[:, self.q_columns].float()
         #: Tool position at each segment's start state, by the arm's FK (m). Shape: (S, 3).
-        self.start_position = self.tool_position(self.start_q.cpu()).to(self.device)
+        self.start_point = self.start_position = self.tool_position(self.start_q.cpu()).to(self.device)
 
     # ------------------------------------------------------------------------------------ goals
 
-    def _draw_goals(
-        self, seg: torch.Tensor, generators: Sequence[torch.Generator]
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One goal per env starting from segments `seg` (shape (n,)), by `draw_goals`."""
+    def draw_goals(self, seg: torch.Tensor, generators: Sequence[torch.Generator]) -> dict[str, torch.Tensor]:
+        """One goal per env starting from segments `seg` (shape (n,)) and its configuration ``q``."""
         p, start, fk = self.params, self.start_position[seg], self.tool_position
-        return draw_goals(p, start, self.lower, self.upper, fk, self.shield, generators, self.device)
-
-    def _evaluation_goal_table(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Goal (and its configuration) of every env in evaluation mode, drawn once (`evaluation_goals`)."""
-        if self._evaluation_goals is None:
-            seed, n, draw = self.params.seed, self.num_envs, self._draw_goals
-            self._evaluation_goals = evaluation_goals(seed, n, len(self.segments), draw, self.device)
-        return self._evaluation_goals
+        goal, q = draw_goals(p, start, self.lower, self.upper, fk, self.shield, generators, self.device)
+        return {"goal": goal, "q": q}
 
     # ------------------------------------------------------------------------------------ contract
 
@@ -214,25 +199,14 @@ class ArmReach(Task):
             its regime, scene seed and (when every segment has them) its commands.
         """
         ids = env_ids.to(self.device, torch.long)
-        if self.params.evaluation:
-            seg = ids % len(self.segments)
-            goals, configurations = self._evaluation_goal_table()
-            self.goal[ids], self.goal_q[ids] = goals[ids], configurations[ids]
-        else:
-            seg = self.bank.draw(len(ids), self.generator)
-            self.goal[ids], self.goal_q[ids] = self._draw_goals(seg, [self.generator])
+        seg, drawn = self.reset_goals(ids)
+        self.goal_q[ids] = drawn["q"]
         h = self.h
-        self.segment[ids] = seg
-        self.step_count[ids] = 0
         applied = self._clip(self.bank.a[seg, h - 2][:, self.setpoint_columns].float())
         if self.shield is not None:  # a recorded command into an obstacle: start from the state instead
             q = self._clip(self.bank.z[seg, h - 1][:, self.q_columns].float())
             applied, _ = self.shield.filter(q, applied)
         self.setpoint[ids] = applied
-        self.tanh_action[ids] = 0.0
-        self.previous_tanh[ids] = 0.0
-        self.distance[ids] = torch.linalg.vector_norm(self.goal[ids] - self.start_position[seg], dim=1)
-        self.progress[ids] = 0.0
         self.success[ids] = False
         self.rejected[ids] = False
         self.fresh[ids] = True
@@ -263,15 +237,13 @@ class ArmReach(Task):
         Returns:
             The setpoint in the layout's action order (rad). Shape: (num_envs, n_action).
         """
-        action = torch.tanh(raw.to(self.device, torch.float32))
+        action = self.squash(raw)
         proposed = self._clip(self.setpoint + action * self.max_delta)
         if self.shield is not None:
             proposed, rejected = self.shield.filter(self.setpoint, proposed)
             self.rejected.copy_(rejected)
         else:
             self.rejected.zero_()
-        self.previous_tanh.copy_(self.tanh_action)
-        self.tanh_action.copy_(action)
         self.setpoint.copy_(proposed)
         out = torch.empty_like(proposed)
         out[:, self.setpoint_columns] = proposed
@@ -279,10 +251,7 @@ class ArmReach(Task):
 
     def after_step(self, provider: Provider) -> None:
         """Count the step; cache the distance to the goal, its decrease, the success flags and κ(q)."""
-        self.step_count += 1
-        distance = torch.linalg.vector_norm(self.goal - self._tool(provider), dim=1)
-        self.progress.copy_(self.distance - distance)
-        self.distance.copy_(distance)
+        super().after_step(provider)
         self.success.copy_(self.distance < self.bonus_radius)
         self._update_clearance(provider, all_envs=True)
 
@@ -290,7 +259,7 @@ class ArmReach(Task):
         """Distance exp, action-rate penalty, success bonus, shield penalty, progress. Shape: (num_envs,)."""
         p = self.params
         r = exp_kernel(self.distance, p.distance_scale) + p.progress_weight * self.progress
-        r = r - p.action_rate_weight * action_rate_l2(self.tanh_action, self.previous_tanh)
+        r = r - p.action_rate_weight * action_rate_l2(self.action, self.previous)
         r = r + p.success_bonus * self.success.float() - p.shield_penalty * self.rejected.float()
         return r  # TaskEnv counts a non-finite reward and replaces it by 0
 
@@ -298,16 +267,12 @@ class ArmReach(Task):
         """Success, a non-finite state or tool position, a joint-limit hit, a predicted collision."""
         p = self.params
         z = provider.z.to(self.device, torch.float32)
-        done = self.success | nonfinite_rows(z, self._tool(provider))
+        done = self.success | nonfinite_rows(z, self.point(provider))
         if p.terminate_at_limits:
             done |= self._at_limit(z[:, self.q_columns])
         if self.shield is not None and p.terminate_on_collision:
             done |= self.clearance < 0
         return done
-
-    def truncated(self) -> torch.Tensor:
-        """`max_steps` policy steps have passed. Shape: (num_envs,)."""
-        return self.step_count >= self.max_steps
 
     def metrics(self) -> dict[str, torch.Tensor]:
         """ "distance" (m), "success", "rejected" (0/1) and "clearance" (κ of q, m). Shapes: (num_envs,)."""
@@ -323,16 +288,14 @@ class ArmReach(Task):
         p = self.params
         z = provider.z.to(self.device, torch.float32)
         q, qd = z[:, self.q_columns], z[:, self.qd_columns]
-        tool = self._tool(provider)
+        tool = self.point(provider)
         self._update_clearance(provider, all_envs=False)
         kappa = (
             (self.clearance.clamp(-1.0, 1.0) / 0.5)
             if self.shield is not None
             else torch.zeros_like(self.distance)
         )
-        return observation(
-            p, self.mid, self.half, q, qd, self.setpoint, self.goal, tool, kappa, self.tanh_action
-        )
+        return observation(p, self.mid, self.half, q, qd, self.setpoint, self.goal, tool, kappa, self.action)
 
     # ------------------------------------------------------------------------------------ transfer
 
@@ -342,7 +305,7 @@ class ArmReach(Task):
 
     def trace(self, provider: Provider) -> dict[str, torch.Tensor]:
         """Distance, goal and tool xyz, rejected and joint-limit flags, "contacts" (`episode_trace`)."""
-        tool = self._tool(provider)
+        tool = self.point(provider)
         q = provider.z.to(self.device, torch.float32)[:, self.q_columns]
         limit = self._at_limit(q)
         return report.episode_trace(
@@ -370,7 +333,7 @@ class ArmReach(Task):
         """The tool centre point by the model's forward kinematics (m). q: (n, joints) → (n, 3), q's dtype."""
         return point_positions(self.kinematics(q), self._tool_offset)[:, 0]
 
-    def _tool(self, provider: Provider) -> torch.Tensor:
+    def point(self, provider: Provider) -> torch.Tensor:
         """The tool position (m). Shape: (num_envs, 3), float32."""
         return provider.derived[self.params.fk].to(self.device, torch.float32)[:, self.position_columns]
 

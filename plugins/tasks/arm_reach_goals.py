@@ -1,8 +1,7 @@
 """The goals of the `arm_reach` task: `draw_goals` draws one goal per env by rejection sampling (a
 configuration within the joint limits shrunk by `goal_margin`, placed by the arm's forward kinematics,
 kept when its tool point lies at least `goal_min_distance` from the start's and, with a shield, its
-clearance exceeds `goal_clearance`; `CANDIDATES` per env and round, at most `MAX_ROUNDS` rounds) and
-`evaluation_goals` the goals of every env in evaluation mode, each from a generator seeded by (seed, env).
+clearance exceeds `goal_clearance`; `CANDIDATES` per env and round, at most `MAX_ROUNDS` rounds).
 """
 
 from __future__ import annotations
@@ -11,7 +10,7 @@ from collections.abc import Callable, Sequence
 
 import torch
 
-from abstractor.contracts.kit import env_generators, rejection_sample
+from abstractor.contracts.kit import rejection_sample
 from abstractor.contracts.shield import Shield
 from plugins.tasks.arm_reach_params import ArmReachParams
 
@@ -66,16 +65,3 @@ def draw_goals(
     what = "goal (goal_margin, goal_clearance and goal_min_distance leave almost no valid configuration)"
     drawn = rejection_sample(len(start), propose, accept, generators, j, CANDIDATES, MAX_ROUNDS, what)
     return drawn["goal"].to(device), drawn["q"].to(device)
-
-
-def evaluation_goals(
-    seed: int,
-    num_envs: int,
-    segments: int,
-    draw: Callable[[torch.Tensor, Sequence[torch.Generator]], tuple[torch.Tensor, torch.Tensor]],
-    device: torch.device,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Goal (and its configuration) of every env in evaluation mode, env i starting from segment
-    i mod `segments`, each drawn by `draw` from a generator seeded by (seed, env)."""
-    seg = torch.arange(num_envs, device=device) % segments
-    return draw(seg, env_generators(seed, num_envs))

@@ -14,10 +14,10 @@ import torch
 from pydantic import ConfigDict, Field, model_validator
 
 from abstractor.contracts.env import Layout
+from abstractor.contracts.goal_reach import GoalReachParams
 from abstractor.contracts.kinematics import KinematicTree, tree_from_file
 from abstractor.contracts.kit import finite_or_zero
 from abstractor.contracts.task import (
-    TaskParams,
     derived_problems,
     finite_or_none,
     missing_names,
@@ -27,7 +27,7 @@ from abstractor.contracts.task import (
 POSITION_OUTPUTS = ("x", "y", "z")
 
 
-class ArmReachParams(TaskParams):
+class ArmReachParams(GoalReachParams):
     """Params of `arm_reach`: the arm's channels and model, then the task's rules (defaults: `specs/arm.yaml`'s)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
@@ -127,11 +127,6 @@ class ArmReachParams(TaskParams):
     )
     history: int = Field(
         default=1, ge=1, description="Policy steps of history the pipeline's warm-start length must cover."
-    )
-    seed: int = Field(default=0, description="Seed of the segment and goal draws.")
-    evaluation: bool = Field(
-        default=False,
-        description="Env i starts from segment i mod len(segments), its goal a function of (seed, i) only.",
     )
 
     def tool_tree(self) -> KinematicTree:
