@@ -68,9 +68,9 @@ def make_env(
     from gymnasium.vector import AutoresetMode
 
     from abstractor.dynamics.checkpoint import load_model
-    from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
-    from abstractor.dynamics.train import train as train_nrd
+    from abstractor.dynamics.train import selected_checkpoint, train_dir
     from abstractor.env.vector import TaskVectorEnv
+    from abstractor.stages import ensure_nrd, ensure_prepared
 
     if isinstance(spec, AbstractionSpec):
         if profile is not None or overrides:
@@ -95,12 +95,12 @@ def make_env(
         if not train:
             raise UsageError(f"no trained NRD of spec '{resolved.name}' is cached in {runs_dir}; run "
                              f"`{command}` first, or pass train=True")  # fmt: skip
-        train_nrd(resolved, runs_dir)
+        ensure_nrd(resolved, runs_dir)
     envs = num_envs or resolved.learner.num_envs
     if provider == "nrd":
         from abstractor.env.learn import nrd_env
 
-        prep = prepare(resolved, runs_dir, nrd)
+        prep = ensure_prepared(resolved, runs_dir, nrd)
         model, meta = load_model(selected_checkpoint(nrd), prep.meta)
         env, _ = nrd_env(resolved, prep, model, meta.normalization, envs, device=device)
     else:

@@ -29,15 +29,16 @@ def _bench_env(
 ) -> tuple[Any, DynamicsModel, bool]:  # fmt: skip
     """The spec's NRD env over `envs` copies of its trained NRD, or of fresh weights (`members`, or none
     trained yet); with the model and whether its weights are the trained ones."""
-    from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
+    from abstractor.dynamics.train import selected_checkpoint, train_dir
     from abstractor.env.learn import nrd_env
+    from abstractor.stages import ensure_prepared
 
     if spec.task is None or spec.learner is None or spec.model is None:
         raise UsageError(f"spec '{spec.name}' needs model, task and learner sections to bench its NRD env")
     nrd = train_dir(spec, runs_dir)
     trained = members is None and (nrd / "selection.json").is_file()
     if trained:
-        prep = prepare(spec, runs_dir, nrd)
+        prep = ensure_prepared(spec, runs_dir, nrd)
         model, meta = load_model(selected_checkpoint(nrd), prep.meta)
         env, _ = nrd_env(spec, prep, model, meta.normalization, envs, mode=mode, device=device)  # type: ignore[arg-type]
         return env, model, trained

@@ -138,13 +138,14 @@ class Built:
 def build(src: Sources) -> Built:
     """Load the stages of `src` and describe them (the manifest without golden vectors or file names)."""
     from abstractor.dynamics.checkpoint import load_model
-    from abstractor.dynamics.train import prepare, train_dir
+    from abstractor.dynamics.train import train_dir
     from abstractor.env.learn import nrd_env
     from abstractor.env.transfer import load_policy
+    from abstractor.stages import ensure_prepared
 
     spec = src.spec
     assert spec.task is not None and spec.learner is not None and spec.model is not None
-    prep = prepare(spec, src.runs_dir, train_dir(spec, src.runs_dir))
+    prep = ensure_prepared(spec, src.runs_dir, train_dir(spec, src.runs_dir))
     model, meta = load_model(src.nrd_checkpoint, prep.meta)
     model = model.eval()
     env, _ = nrd_env(spec, prep, model, meta.normalization, GOLDEN_ENVS)

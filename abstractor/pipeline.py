@@ -12,17 +12,18 @@ from typing import Any
 
 import numpy as np
 
-from abstractor.data import collect, dataset_path
-from abstractor.dynamics.train import selected_checkpoint, train, train_dir
+from abstractor.data import dataset_path
+from abstractor.dynamics.train import selected_checkpoint, train_dir
 from abstractor.env.build import build_backend
-from abstractor.env.learn import learn, learn_dir
-from abstractor.env.transfer import transfer, transfer_dir, transfer_key
+from abstractor.env.learn import learn_dir
+from abstractor.env.transfer import transfer_dir, transfer_key
 from abstractor.errors import UsageError
 from abstractor.registry import validate_params
 from abstractor.report.html import learning_curve, table_html, write_report
 from abstractor.report.plots import training_curves
 from abstractor.runs import run_dir
 from abstractor.spec import AbstractionSpec
+from abstractor.stages import ensure_dataset, ensure_nrd, ensure_policy, ensure_transfer
 
 STAGES = ("collect", "train", "learn", "transfer", "report")
 """The stages of `run`, in order; `--redo` takes one of them."""
@@ -107,16 +108,16 @@ def run(
         say(f"stage {name} done in {times[name]:.1f} s")
         return result
 
-    stage("collect", lambda: collect(spec, runs_dir))
+    stage("collect", lambda: ensure_dataset(spec, runs_dir))
 
     def epoch_line(kind: str, epoch: int, k: int, values: dict[str, float]) -> None:
         if kind == "epoch":
             say(f"  NRD epoch {epoch + 1}/{spec.training.epochs}: val loss {values['val_loss']:.4f}, "
                 f"rollout score S {values['score']:.4f}")  # fmt: skip
 
-    nrd = stage("train + select", lambda: train(spec, runs_dir, epoch_line))
-    policy = stage("learn", lambda: learn(spec, runs_dir, say))
-    result = stage("transfer", lambda: transfer(spec, runs_dir, say=say))
+    nrd = stage("train + select", lambda: ensure_nrd(spec, runs_dir, epoch_line))
+    policy = stage("learn", lambda: ensure_policy(spec, runs_dir, say))
+    result = stage("transfer", lambda: ensure_transfer(spec, runs_dir, say=say))
     report = stage("report", lambda: build_report(spec, runs_dir, nrd, policy, result, times))
     return report, times
 

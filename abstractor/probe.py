@@ -38,7 +38,7 @@ import numpy as np
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.evaluate import trajectory_plugin
 from abstractor.dynamics.projection import Projection
-from abstractor.dynamics.train import Prepared, prepare, selected_checkpoint, train, train_dir, train_key
+from abstractor.dynamics.train import Prepared, selected_checkpoint, train_key
 from abstractor.env.backend_provider import default_commands
 from abstractor.env.build import build_backend
 from abstractor.env.starts import Track, moving_start, rest_start
@@ -46,6 +46,7 @@ from abstractor.errors import UsageError
 from abstractor.probe_rollouts import Outcome, Progress, measure, simulate
 from abstractor.runs import run_dir
 from abstractor.spec import AbstractionSpec
+from abstractor.stages import ensure_nrd, ensure_prepared
 
 MAX_SECONDS = 5.0
 """The default hold: the spec's first selection horizon, at most this long."""
@@ -164,10 +165,8 @@ def run_probes(spec: AbstractionSpec, runs_dir: str | Path = "runs", seconds: fl
     hold = min(MAX_SECONDS, spec.selection.horizons_s[0]) if seconds is None else seconds
     if hold < spec.sample_dt:
         raise UsageError(f"--seconds must be at least one sample ({spec.sample_dt:g} s), got {hold:g}")
-    own = train_dir(spec, runs_dir)
-    if not (own / "selection.json").is_file():
-        train(spec, runs_dir)
-    prep = prepare(spec, runs_dir, own)
+    own = ensure_nrd(spec, runs_dir)
+    prep = ensure_prepared(spec, runs_dir, own)
     if nrd is None:
         checkpoint = selected_checkpoint(own)
         model, _ = load_model(checkpoint, prep.meta)

@@ -42,14 +42,14 @@ from abstractor.data.reader import Dataset, open_dataset
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.ensemble import Ensemble, disagreement
 from abstractor.dynamics.evaluate import dataset_episodes, evaluate_rollouts, teacher_forced_windows
-from abstractor.dynamics.train import fit, prepare, selected_checkpoint, train_dir
-from abstractor.env.learn import learn, learn_in, learn_key
+from abstractor.dynamics.train import fit, prepare, selected_checkpoint
+from abstractor.env.learn import learn, learn_key
 from abstractor.env.references import recordings_dir
-from abstractor.env.transfer import transfer
 from abstractor.errors import UsageError
 from abstractor.refine_slice import _excitation_episodes, _fan_out, write_slice
 from abstractor.runs import run_dir, stage_key
 from abstractor.spec import AbstractionSpec
+from abstractor.stages import ensure_dataset, ensure_nrd, ensure_policy, ensure_prepared, ensure_transfer
 
 Say = Callable[[str], None]
 
@@ -146,10 +146,10 @@ def refine(
         )
     rounds = rounds or settings.rounds
     started = time.perf_counter()
-    base_policy = learn(spec, runs_dir)
-    base_nrd = train_dir(spec, runs_dir)
-    base_prep = prepare(spec, runs_dir, base_nrd)
-    base_transfer = transfer(spec, runs_dir)
+    base_policy = ensure_policy(spec, runs_dir)
+    base_nrd = ensure_nrd(spec, runs_dir)
+    base_prep = ensure_prepared(spec, runs_dir, base_nrd)
+    base_transfer = ensure_transfer(spec, runs_dir)
     out = refine_dir(spec, runs_dir, control)
     out.mkdir(parents=True, exist_ok=True)
     regimes = base_prep.regimes
@@ -200,7 +200,7 @@ def refine(
         nrd_dir.mkdir(parents=True, exist_ok=True)
         if not (nrd_dir / "normalization.json").is_file():
             shutil.copyfile(base_nrd / "normalization.json", nrd_dir / "normalization.json")
-        prep = prepare(round_spec, runs_dir, nrd_dir, slices, settings.mix)
+        prep = prepare(round_spec, ensure_dataset(spec, runs_dir), nrd_dir, slices, settings.mix)
         if not (nrd_dir / "selection.json").is_file():
             say(f"round {r}: NRD on the base data and {len(slices)} slice(s), {epochs} epochs ...")
             init = None
@@ -214,12 +214,12 @@ def refine(
         t2 = time.perf_counter()
         say(f"round {r}: policy in the refined NRD ...")
         warm = _learner_checkpoint(policy_dir) if settings.warm_start else None
-        new_policy = learn_in(spec, base_prep, new_checkpoint, rdir / "policy", say, expected=prep.meta,
+        new_policy = learn(spec, base_prep, new_checkpoint, rdir / "policy", say, expected=prep.meta,
                               init=warm, learner_params=settings.learner)  # fmt: skip
         wall["learn_s"] = time.perf_counter() - t2
         t3 = time.perf_counter()
         say(f"round {r}: transfer ...")
-        result = transfer(spec, runs_dir, new_policy)
+        result = ensure_transfer(spec, runs_dir, new_policy)
         wall["transfer_s"] = time.perf_counter() - t3
         record = {
             "round": r, "control": control, "policy_in": str(policy_dir), "policy": str(new_policy),

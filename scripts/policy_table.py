@@ -14,9 +14,9 @@ import json
 from rich.console import Console
 from rich.table import Table
 
-from abstractor.env.transfer import transfer
 from abstractor.runs import regime_variants
 from abstractor.spec import load_spec
+from abstractor.stages import ensure_transfer
 
 
 def main() -> None:
@@ -33,7 +33,7 @@ def main() -> None:
     for name, overrides in variants.items():
         spec = load_spec(args.spec, args.profile, [*args.override, *overrides])
         console.print(f"[bold]{name}[/]: NRD, policy and transfer (cached stages are reused)")
-        path = transfer(spec, args.runs_dir)  # reused when done
+        path = ensure_transfer(spec, args.runs_dir)  # reused when done
         summaries[name] = json.loads(path.read_text())["summary"]
     regimes = list(next(iter(summaries.values())))
     table = Table(title=f"median XY RMSE in the simulator (completed/references), {base.name}")

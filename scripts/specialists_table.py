@@ -17,9 +17,10 @@ from rich.table import Table
 
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.evaluate import evaluate_rollouts, one_step_errors
-from abstractor.dynamics.train import prepare, selected_checkpoint, train, train_dir
+from abstractor.dynamics.train import selected_checkpoint
 from abstractor.runs import regime_variants
 from abstractor.spec import load_spec
+from abstractor.stages import ensure_nrd, ensure_prepared
 
 
 def main() -> None:
@@ -36,9 +37,8 @@ def main() -> None:
     for name, overrides in variants.items():
         spec = load_spec(args.spec, args.profile, [*args.override, *overrides])
         console.print(f"[bold]{name}[/]: training (cached if done before)")
-        train(spec, args.runs_dir)
-        out = train_dir(spec, args.runs_dir)
-        prep = prepare(spec, args.runs_dir, out)
+        out = ensure_nrd(spec, args.runs_dir)
+        prep = ensure_prepared(spec, args.runs_dir, out)
         model, meta = load_model(selected_checkpoint(out), prep.meta)
         t = spec.training
         one_step = one_step_errors(model, prep.projection, meta.normalization, prep.eval_episodes, prep.weights,

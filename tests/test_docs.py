@@ -125,32 +125,62 @@ API_MODULES = [
     *(f"abstractor.contracts.{kind}" for kind in ("backend", "excitation", "derived", "model", "task", "shield",
                                                    "learner")),
     "abstractor.contracts.env",
+    "abstractor.contracts.goal_reach",
     "abstractor.contracts.kinematics",
     "abstractor.contracts.kit",
     "abstractor.env.references",
 ]  # fmt: skip
 
 
+def api_section(text: str, anchor: str) -> str:
+    """The plain text of the API page's object `anchor` (a dotted path), up to the next heading."""
+    found = re.search(rf'<h[2-5] id="{re.escape(anchor)}"', text)
+    assert found, f"no section for {anchor}"
+    end = re.compile(r"<h[1-6][ >]").search(text, found.end())
+    body = re.sub(r"<[^>]+>", "", text[found.start() : end.start() if end else len(text)])
+    return " ".join(html.unescape(body).split())
+
+
+def summary_words(obj: object) -> str:
+    """The first words of a docstring's summary as the page shows them (code spans as plain text)."""
+    return " ".join((inspect.getdoc(obj) or "").split("\n\n")[0].replace("`", "").split()[:6])
+
+
 def test_the_plugin_api_is_documented(site: Path) -> None:
-    """Every public class (with its public methods and properties) and function of the plugin API."""
+    """Every public class (with its methods and properties) and function of the plugin API, with its
+    signature and docstring, under the module it is imported from."""
     import abstractor.testing
 
     text = page(site, "reference/api")
-    found: list[tuple[str, object]] = [(f"{name}", getattr(abstractor.testing, name))
+    found: list[tuple[str, object]] = [(f"abstractor.testing.{name}", getattr(abstractor.testing, name))
                                        for name in abstractor.testing.__all__]  # fmt: skip
     for module_name in API_MODULES:
         module = importlib.import_module(module_name)
-        found += [(name, obj) for name, obj in vars(module).items()
+        found += [(f"{module_name}.{name}", obj) for name, obj in vars(module).items()
                   if not name.startswith("_") and (inspect.isclass(obj) or inspect.isfunction(obj))
                   and obj.__module__ == module_name]  # fmt: skip
-    names = {name for name, _ in found}
+    names = {path.rsplit(".", 1)[1] for path, _ in found}
     assert {"Backend", "Task", "Layout", "WarmStart", "Provider", "Segment", "check_segments"} <= names
-    assert {"BackendContract", "ExcitationContract", "TaskContract", "contract_for"} <= names
-    for name, obj in found:
-        assert re.search(rf"<h3[^>]*>{re.escape(name)}(\(\))?<", text), f"no section for {name}"
+    assert {"BackendContract", "ExcitationContract", "TaskContract", "contract_for", "GoalReachTask"} <= names
+    for path, obj in found:
+        section = api_section(text, path)
+        assert summary_words(obj) in section, f"{path}: its docstring is not shown"
+        if inspect.isfunction(obj):
+            for param in inspect.signature(obj).parameters:
+                assert re.search(rf"\b{param}\b", section), f"{path}: parameter {param} not in its signature"
         if inspect.isclass(obj):
             for member, value in vars(obj).items():
                 if not member.startswith("_") and (inspect.isfunction(value) or isinstance(value, property)):
-                    assert f">{name}.{member}<" in text, f"{name}.{member} is not documented"
-    # The contract suites' class variables, with their types and defaults.
-    assert "<code>ClassVar[SignalCatalog]</code>" in text and "<code>ClassVar[dict[str, Any]]</code>" in text
+                    doc = summary_words(value.fget if isinstance(value, property) else value)
+                    assert doc in api_section(text, f"{path}.{member}"), f"{path}.{member}: no docstring"
+    # The contract suites' class variables with their types, values and (inherited) descriptions.
+    commands = api_section(text, "abstractor.testing.ExcitationContract.commands")
+    assert "class-attribute" in commands and "commands: SignalCatalog = SignalCatalog(" in commands
+    params = api_section(text, "abstractor.testing.BackendContract.params")
+    assert "params: dict[str, Any] = {}" in params and "The spec's params: the plugin" in params
+    kind = api_section(text, "abstractor.testing.BackendContract.kind")
+    assert "kind: str = 'backend'" in kind and "The plugin kind; each suite sets its own." in kind
+    # A pydantic model's constructor: its fields, keyword-only, with their defaults.
+    assert "TaskParams( *, action_repeat: int = 5," in api_section(
+        text, "abstractor.contracts.task.TaskParams"
+    )

@@ -43,11 +43,12 @@ from abstractor.dynamics.projection import (
     compute_normalization,
 )
 from abstractor.dynamics.sampler import EpisodeCache, WindowSampler, make_tokens, split_batch
-from abstractor.dynamics.train import prepare, selected_checkpoint, train, train_dir
+from abstractor.dynamics.train import selected_checkpoint, train_dir
 from abstractor.dynamics.train_selection import _select
 from abstractor.dynamics.train_step import perturb_states
 from abstractor.errors import UsageError
 from abstractor.spec import AbstractionSpec, load_spec
+from abstractor.stages import ensure_nrd, ensure_prepared
 from tests.conftest import ROOT, SPECS
 
 TOY_NRD = SPECS / "good" / "toy_nrd.yaml"
@@ -80,7 +81,7 @@ def trained(one_thread: None, tmp_path_factory: pytest.TempPathFactory) -> Train
     """The toy NRD trained uninterrupted: (spec, runs dir, training dir)."""
     runs = tmp_path_factory.mktemp("runs")
     spec = toy_nrd()
-    return spec, runs, train(spec, runs)
+    return spec, runs, ensure_nrd(spec, runs)
 
 
 # -- an in-memory dataset ---------------------------------------------------------------------------
@@ -453,7 +454,7 @@ def test_training_writes_metrics_selection_and_checkpoints(trained: Trained) -> 
     # Running it again on the finished run trains nothing and changes no checkpoint.
     before = {p.name: p.stat().st_mtime_ns for p in out.glob("epoch-*")}
     epochs: list[int] = []
-    assert train(spec, runs, lambda kind, epoch, k, v: epochs.append(epoch)) == out
+    assert ensure_nrd(spec, runs, lambda kind, epoch, k, v: epochs.append(epoch)) == out
     assert epochs == [] and {p.name: p.stat().st_mtime_ns for p in out.glob("epoch-*")} == before
 
 
@@ -525,7 +526,7 @@ def test_printed_epochs_count_from_one(tmp_path: Path, monkeypatch: pytest.Monke
 
 def test_checkpoints_are_self_describing(trained: Trained) -> None:
     spec, runs, out = trained
-    prep = prepare(spec, runs, out)
+    prep = ensure_prepared(spec, runs, out)
     path = out / "epoch-0001.safetensors"
     with safe_open(str(path), framework="pt") as handle:
         metadata = handle.metadata()
@@ -551,7 +552,7 @@ def test_checkpoints_are_self_describing(trained: Trained) -> None:
 
 def test_mismatching_or_foreign_checkpoints_are_refused(trained: Trained, tmp_path: Path) -> None:
     spec, runs, out = trained
-    prep = prepare(spec, runs, out)
+    prep = ensure_prepared(spec, runs, out)
     path = out / "epoch-0000.safetensors"
     projection = replace(prep.projection, state_names=("x", "v", "yaw_rate", "psi"))
     for what, expected in (
@@ -566,7 +567,7 @@ def test_mismatching_or_foreign_checkpoints_are_refused(trained: Trained, tmp_pa
     wider = toy_nrd("model.params.n_embd=32")
     assert train_dir(wider, runs) != out
     with pytest.raises(UsageError, match="its model params differs"):
-        load_model(path, prepare(wider, runs).meta)
+        load_model(path, ensure_prepared(wider, runs).meta)
     garbage = tmp_path / "garbage.safetensors"
     garbage.write_bytes(b"\x00not a checkpoint at all")
     with pytest.raises(UsageError, match="is not a readable safetensors checkpoint"):
@@ -631,7 +632,7 @@ def test_resume_after_kill_9_matches_an_uninterrupted_run(trained: Trained, tmp_
     killed_at = int(load_state(out / "state.pt")["epoch"])
     assert killed_at < spec.training.epochs - 1 and not (out / "selection.json").exists()
     epochs: list[int] = []
-    assert train(spec, runs, lambda kind, epoch, k, v: epochs.append(epoch)) == out
+    assert ensure_nrd(spec, runs, lambda kind, epoch, k, v: epochs.append(epoch)) == out
     assert epochs[0] == killed_at + 1  # resumed, not restarted
 
     def metrics(path: Path) -> list[dict[str, Any]]:

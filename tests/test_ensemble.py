@@ -17,11 +17,12 @@ from safetensors.torch import load_file
 from abstractor.dynamics.checkpoint import build_model, load_model, read_meta
 from abstractor.dynamics.ensemble import Ensemble, EnsembleStreamer, disagreement
 from abstractor.dynamics.streaming import make_streamer
-from abstractor.dynamics.train import member_episodes, prepare, selected_checkpoint, train, train_dir
+from abstractor.dynamics.train import member_episodes, selected_checkpoint, train_dir
 from abstractor.errors import UsageError
 from abstractor.runs import stage_key
 from abstractor.spec import AbstractionSpec, load_spec
 from abstractor.spec.source import SpecError
+from abstractor.stages import ensure_nrd, ensure_prepared
 from tests.conftest import SPECS
 
 TOY_NRD = SPECS / "good" / "toy_nrd.yaml"
@@ -43,14 +44,14 @@ def one_thread() -> Iterator[None]:
 def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[AbstractionSpec, Path, Path]:
     runs = tmp_path_factory.mktemp("runs")
     spec = toy("model.ensemble=3", "model.bootstrap=true")
-    return spec, runs, train(spec, runs)
+    return spec, runs, ensure_nrd(spec, runs)
 
 
 def test_members_start_from_different_seeds_and_member_0_is_the_single_model(
     trained: tuple[AbstractionSpec, Path, Path],
 ) -> None:
     spec, runs, _ = trained
-    prep = prepare(spec, runs)
+    prep = ensure_prepared(spec, runs)
     assert spec.model is not None
     params = dict(spec.model.params)
     ensemble = build_model(spec.model.plugin, params, prep.projection, 3, seed=7)
@@ -69,7 +70,7 @@ def test_the_ensemble_streams_its_members_mean_exactly(
     trained: tuple[AbstractionSpec, Path, Path], mode: str
 ) -> None:
     spec, runs, _ = trained
-    prep = prepare(spec, runs)
+    prep = ensure_prepared(spec, runs)
     assert spec.model is not None
     params = {**spec.model.params, "position": "rope", "window": 4}
     model = build_model(spec.model.plugin, params, prep.projection, 3, seed=1).eval()
@@ -103,7 +104,7 @@ def test_an_ensemble_trains_checkpoints_and_selects_as_one_model(
     checkpoint = selected_checkpoint(out)
     meta = read_meta(checkpoint)
     assert meta.ensemble == 3
-    model, _ = load_model(checkpoint, prepare(spec, runs).meta)
+    model, _ = load_model(checkpoint, ensure_prepared(spec, runs).meta)
     assert isinstance(model, Ensemble) and model.n_members == 3
     assert any(k.startswith("members.2.") for k in load_file(str(checkpoint)))
     history = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
@@ -119,7 +120,7 @@ def test_an_ensemble_trains_checkpoints_and_selects_as_one_model(
     single = toy()
     assert train_dir(single, runs) != out
     with pytest.raises(UsageError, match="ensemble size differs"):
-        load_model(checkpoint, prepare(single, runs).meta)
+        load_model(checkpoint, ensure_prepared(single, runs).meta)
 
 
 def test_bootstrap_resamples_episodes_per_member() -> None:
@@ -145,10 +146,10 @@ def test_an_interrupted_ensemble_run_resumes_to_the_same_weights(
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        train(spec, runs, progress=stop_after_first_epoch)
+        ensure_nrd(spec, runs, progress=stop_after_first_epoch)
     interrupted = train_dir(spec, runs)
     assert not (interrupted / "selection.json").exists()
-    train(spec, runs)
+    ensure_nrd(spec, runs)
     last = f"epoch-{spec.training.epochs - 1:04d}.safetensors"
     resumed, reference = load_file(str(interrupted / last)), load_file(str(out / last))
     assert resumed.keys() == reference.keys()
@@ -169,7 +170,7 @@ def test_calibration_ranks_every_teacher_forced_position(trained: tuple[Abstract
     from abstractor.refine import calibration, spearman
 
     spec, runs, nrd = trained
-    prep = prepare(spec, runs)
+    prep = ensure_prepared(spec, runs)
     model, meta = load_model(selected_checkpoint(nrd))
     assert isinstance(model, Ensemble)
     got = calibration(model, meta, prep.dataset, prep.eval_episodes)
@@ -217,5 +218,5 @@ def test_evaluate_prints_an_ensembles_calibration(
     assert "Spearm" in result.output, result.output  # the column (its header may be cut to the width)
     rows = json.loads((tmp_path / "eval.json").read_text())["results"]["the spec's evaluation episodes"]
     model, meta = load_model(selected_checkpoint(nrd))
-    expected = calibration(model, meta, None, prepare(spec, runs).eval_episodes)
+    expected = calibration(model, meta, None, ensure_prepared(spec, runs).eval_episodes)
     assert {r: v["spearman"] for r, v in rows.items()} == expected

@@ -27,8 +27,9 @@ from abstractor.contracts.model import DynamicsModel
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.evaluate import EvalEpisodes, evaluate_rollouts, load_episodes, round_robin
 from abstractor.dynamics.sampler import make_tokens
-from abstractor.dynamics.train import Prepared, prepare, selected_checkpoint, train
+from abstractor.dynamics.train import Prepared, selected_checkpoint
 from abstractor.spec import AbstractionSpec, load_spec
+from abstractor.stages import ensure_nrd, ensure_prepared
 from tests.conftest import SPECS
 
 # A windowed MLP reaches the margin in 480 steps; the spec's tiny transformer needs about three times
@@ -130,7 +131,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Abstract
     torch.set_num_threads(1)
     runs = tmp_path_factory.mktemp("runs")
     spec = load_spec(SPECS / "good" / "toy_nrd.yaml", None, OVERRIDES)
-    yield spec, runs, train(spec, runs)
+    yield spec, runs, ensure_nrd(spec, runs)
     torch.set_num_threads(threads)
 
 
@@ -142,7 +143,7 @@ def test_training_loss_falls(trained: tuple[AbstractionSpec, Path, Path]) -> Non
 
 def test_nrd_beats_held_state_and_ridge_open_loop(trained: tuple[AbstractionSpec, Path, Path]) -> None:
     spec, runs, out = trained
-    prep = prepare(spec, runs, out)
+    prep = ensure_prepared(spec, runs, out)
     nrd, _ = load_model(selected_checkpoint(out), prep.meta)
     every = {
         regime: load_episodes(

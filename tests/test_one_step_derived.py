@@ -13,9 +13,10 @@ from typer.testing import CliRunner
 from abstractor.cli.main import app
 from abstractor.contracts.model import DynamicsModel
 from abstractor.dynamics.evaluate import one_step_derived_rmse
-from abstractor.dynamics.train import prepare, train_dir
+from abstractor.dynamics.train import train_dir
 from abstractor.registry import NoParams
 from abstractor.spec import load_spec
+from abstractor.stages import ensure_prepared
 from tests.conftest import ROOT
 
 SPEC = ROOT / "specs" / "hmmwv.yaml"
@@ -38,7 +39,7 @@ class StandStill(DynamicsModel):
 def test_one_step_pose_rmse_by_hand(hmmwv_smoke_run: tuple[Path, str]) -> None:
     runs, _ = hmmwv_smoke_run
     spec = load_spec(SPEC, "smoke")
-    prep = prepare(spec, runs, train_dir(spec, runs))
+    prep = ensure_prepared(spec, runs, train_dir(spec, runs))
     p = prep.projection
     model = StandStill(p.n_state, p.n_action, p.n_context)
     got = one_step_derived_rmse(spec, model, p, prep.normalization, prep.eval_episodes)

@@ -9,10 +9,10 @@ import torch
 from safetensors.torch import load_file
 
 from abstractor.dynamics.sampler import WindowSampler
-from abstractor.dynamics.train import prepare, train
 from abstractor.dynamics.train_step import rollout_loss
 from abstractor.runs import stage_key
 from abstractor.spec import load_spec
+from abstractor.stages import ensure_nrd, ensure_prepared
 from tests.conftest import SPECS
 
 TOY_NRD = SPECS / "good" / "toy_nrd.yaml"
@@ -20,7 +20,7 @@ TOY_NRD = SPECS / "good" / "toy_nrd.yaml"
 
 def test_a_model_that_predicts_the_recorded_residuals_has_no_rollout_loss(tmp_path: Path) -> None:
     spec = load_spec(TOY_NRD, None, [])
-    prep = prepare(spec, tmp_path)
+    prep = ensure_prepared(spec, tmp_path)
     assert not prep.projection.integrals
     batch = WindowSampler(prep.cache, prep.normalization, prep.train_ids, {r: 0.5 for r in prep.regimes},
                           4, 8, 0).sample()  # fmt: skip
@@ -42,7 +42,7 @@ def test_training_with_a_rollout_loss_runs_and_changes_the_model(tmp_path: Path)
             TOY_NRD, None, ["training.rollout_loss.horizon=2", "training.rollout_loss.weight=0.5"]
         )
         assert stage_key(plain, ("training",)) != stage_key(rolled, ("training",))
-        a, b = train(plain, tmp_path), train(rolled, tmp_path)
+        a, b = ensure_nrd(plain, tmp_path), ensure_nrd(rolled, tmp_path)
     finally:
         torch.set_num_threads(before)
     wa, wb = load_file(str(a / "epoch-0000.safetensors")), load_file(str(b / "epoch-0000.safetensors"))

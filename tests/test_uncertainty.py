@@ -12,10 +12,11 @@ import torch
 
 from abstractor.dynamics.checkpoint import load_model
 from abstractor.dynamics.ensemble import EnsembleStreamer
-from abstractor.dynamics.train import prepare, selected_checkpoint, train, train_dir
-from abstractor.env.learn import learn, learn_dir, nrd_env
+from abstractor.dynamics.train import selected_checkpoint, train_dir
+from abstractor.env.learn import learn_dir, nrd_env
 from abstractor.env.task_env import TaskEnv
 from abstractor.spec import AbstractionSpec, load_spec
+from abstractor.stages import ensure_nrd, ensure_policy, ensure_prepared
 from tests.conftest import ROOT
 
 HMMWV = ROOT / "specs" / "hmmwv.yaml"
@@ -35,14 +36,14 @@ def ensemble_runs(hmmwv_smoke_run: tuple[Path, str], tmp_path_factory: pytest.Te
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        train(smoke(), runs)
+        ensure_nrd(smoke(), runs)
     finally:
         torch.set_num_threads(before)
     return runs
 
 
 def env_of(spec: AbstractionSpec, runs: Path, num_envs: int = 6) -> TaskEnv:
-    prep = prepare(spec, runs, train_dir(spec, runs))
+    prep = ensure_prepared(spec, runs, train_dir(spec, runs))
     model, meta = load_model(selected_checkpoint(train_dir(spec, runs)), prep.meta)
     env, _ = nrd_env(spec, prep, model, meta.normalization, num_envs)
     return env
@@ -104,7 +105,7 @@ def test_learning_logs_disagreement_per_iteration(ensemble_runs: Path) -> None:
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        out = learn(spec, ensemble_runs)
+        out = ensure_policy(spec, ensemble_runs)
     finally:
         torch.set_num_threads(before)
     assert out == learn_dir(spec, ensemble_runs)

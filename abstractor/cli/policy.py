@@ -19,9 +19,9 @@ from abstractor.spec import load_spec
 def learn_command(spec: SpecPath, profile: ProfileOpt = None, override: OverrideOpt = None,
                   runs_dir: RunsOpt = Path("runs")) -> None:  # fmt: skip
     """Train the policy inside the frozen, selected NRD (training the NRD first if needed)."""
-    from abstractor.env.learn import learn
+    from abstractor.stages import ensure_policy
 
-    out = learn(load_spec(spec, profile, override or []), runs_dir)
+    out = ensure_policy(load_spec(spec, profile, override or []), runs_dir)
     console.print(f"policy exported under {out}", highlight=False)
     print_throughput(out)
 
@@ -44,9 +44,9 @@ def transfer_command(
     policy: Annotated[Path | None, typer.Option(help="A policy directory; default: this spec's.")] = None,
 ) -> None:
     """Run the policy, unchanged, in the simulator on fresh rest-start references of every regime."""
-    from abstractor.env.transfer import transfer
+    from abstractor.stages import ensure_transfer
 
-    out = transfer(load_spec(spec, profile, override or []), runs_dir, policy,
+    out = ensure_transfer(load_spec(spec, profile, override or []), runs_dir, policy,
                    say=lambda m: console.print(m, highlight=False))  # fmt: skip
     print_transfer(out)
 

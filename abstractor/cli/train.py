@@ -22,7 +22,7 @@ def train_command(
     spec: SpecPath, profile: ProfileOpt = None, override: OverrideOpt = None, runs_dir: RunsOpt = Path("runs")
 ) -> None:
     """Train the NRD model (collecting first if needed), select by rollout error, plot."""
-    from abstractor.dynamics.train import train
+    from abstractor.stages import ensure_nrd
 
     resolved = load_spec(spec, profile, override or [])
     t = resolved.training
@@ -39,7 +39,7 @@ def train_command(
                     f"epoch {epoch + 1}: val loss {values['val_loss']:.4f}, score S {values['score']:.4f}"
                 )
 
-        out = train(resolved, runs_dir, progress)
+        out = ensure_nrd(resolved, runs_dir, progress)
     summarize(out)
     report(resolved, runs_dir, None)
 
@@ -121,15 +121,16 @@ def report(
         one_step_errors,
         trajectory_plugin,
     )
-    from abstractor.dynamics.train import prepare, selected_checkpoint, train_dir
+    from abstractor.dynamics.train import selected_checkpoint, train_dir
     from abstractor.errors import UsageError
     from abstractor.refine import calibration
     from abstractor.report.plots import rollout_figure
+    from abstractor.stages import ensure_prepared
 
     out = train_dir(resolved, runs_dir)
     if checkpoint is None and resolved.model is not None:
         selected_checkpoint(out)  # fails fast, before any collection, when nothing was trained
-    prep = prepare(resolved, runs_dir, out if (out / "normalization.json").is_file() else None)
+    prep = ensure_prepared(resolved, runs_dir, out if (out / "normalization.json").is_file() else None)
     path = checkpoint or selected_checkpoint(out)
     model, meta = load_model(path, prep.meta)
     sources: list[tuple[str, dict, Any]] = [

@@ -25,7 +25,6 @@ import numpy as np
 import torch
 
 from abstractor.contracts.model import DynamicsModel
-from abstractor.data import collect
 from abstractor.data.metadata import collection_key
 from abstractor.data.reader import CombinedDataset, Dataset, open_dataset
 from abstractor.dynamics.checkpoint import (
@@ -91,14 +90,17 @@ class Prepared:
 
 def prepare(
     spec: AbstractionSpec,
-    runs_dir: str | Path,
+    dataset_path: Path,
     out: Path | None = None,
     slices: Sequence[Path] = (),
     mix: float = 0.5,
 ) -> Prepared:
-    """Collect if needed, then resolve the projection, splits, statistics and held-out episodes.
+    """Resolve the projection, splits, statistics and held-out episodes of the dataset at `dataset_path`.
+
+    `abstractor.stages.ensure_prepared` collects the spec's dataset first when needed.
 
     Args:
+        dataset_path: The collected dataset (``dataset.zarr``) of `spec`.
         out: The training directory; its ``normalization.json`` is reused when present (so a
             fine-tuned model keeps its base model's statistics), else written there.
         slices: More complete datasets of the same signals (`abstractor.refine` slices), trained on
@@ -107,8 +109,7 @@ def prepare(
     """
     if spec.model is None:
         raise UsageError(f"spec '{spec.name}' has no model section to train")
-    report = collect(spec, runs_dir)
-    dataset: Dataset = open_dataset(report.path)
+    dataset: Dataset = open_dataset(dataset_path)
     if slices:
         dataset = CombinedDataset([dataset, *(open_dataset(path) for path in slices)])
     projection = Projection.from_spec(spec, dataset)
@@ -214,14 +215,14 @@ class EpochResult:
 
 def train(
     spec: AbstractionSpec,
-    runs_dir: str | Path = "runs",
+    dataset_path: Path,
+    out: Path,
     progress: Callable[[str, int, int, dict[str, float]], None] | None = None,
 ) -> Path:
-    """Train (or resume training) the NRD model of `spec`; returns the training directory."""
-    out = train_dir(spec, runs_dir)
+    """The NRD stage: train (or resume training) the model of `spec` on the dataset at `dataset_path`
+    into `out`; returns `out`. `abstractor.stages.ensure_nrd` finds both for a spec."""
     out.mkdir(parents=True, exist_ok=True)
-    prep = prepare(spec, runs_dir, out)
-    fit(spec, prep, out, progress)
+    fit(spec, prepare(spec, dataset_path, out), out, progress)
     return out
 
 

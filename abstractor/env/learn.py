@@ -23,14 +23,7 @@ from abstractor.contracts.model import DynamicsModel
 from abstractor.dynamics.checkpoint import CheckpointMeta, load_model
 from abstractor.dynamics.projection import Normalization
 from abstractor.dynamics.streaming import Mode
-from abstractor.dynamics.train import (
-    Prepared,
-    prepare,
-    selected_checkpoint,
-    train,
-    train_dir,
-    train_key,
-)
+from abstractor.dynamics.train import Prepared, train_key
 from abstractor.env.build import build_shield, build_task, derived_plugins, task_params
 from abstractor.env.nrd_provider import NRDProvider
 from abstractor.env.references import Segment, segments_from_dataset
@@ -134,27 +127,6 @@ def nrd_env(
 
 
 def learn(
-    spec: AbstractionSpec, runs_dir: str | Path = "runs", say: Callable[[str], None] | None = None
-) -> Path:
-    """Train the policy of `spec` in its frozen, selected NRD (training the NRD first if needed).
-
-    Returns:
-        The policy directory, holding the exported policy.
-    """
-    if spec.task is None or spec.learner is None:
-        raise UsageError(f"spec '{spec.name}' needs task and learner sections to learn a policy")
-    nrd = train_dir(spec, runs_dir)
-    if not (nrd / "selection.json").is_file():
-        train(spec, runs_dir)
-    out = learn_dir(spec, runs_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    if (out / "done.json").is_file():
-        return out
-    prep = prepare(spec, runs_dir, nrd)
-    return learn_in(spec, prep, selected_checkpoint(nrd), out, say)
-
-
-def learn_in(
     spec: AbstractionSpec,
     prep: Prepared,
     checkpoint: Path,
@@ -164,8 +136,10 @@ def learn_in(
     init: Path | None = None,
     learner_params: dict[str, Any] | None = None,
 ) -> Path:
-    """Train the policy of `spec` inside the NRD `checkpoint` into `out` (resumed; done when
-    ``done.json`` exists); references from `prep`'s dataset.
+    """The learn stage: train the policy of `spec` inside the NRD `checkpoint` into `out` (resumed;
+    done when ``done.json`` exists), its training references from `prep`'s dataset.
+
+    `abstractor.stages.ensure_policy` finds the spec's selected NRD (training it first if needed).
 
     Args:
         expected: What the checkpoint must match (default `prep.meta`; a refined NRD was trained on
@@ -173,7 +147,8 @@ def learn_in(
         init: A learner checkpoint to warm start from (`Learner.learn`).
         learner_params: Params merged over the spec's learner params (a refinement round's budget).
     """
-    assert spec.learner is not None
+    if spec.task is None or spec.learner is None:
+        raise UsageError(f"spec '{spec.name}' needs task and learner sections to learn a policy")
     out.mkdir(parents=True, exist_ok=True)
     if (out / "done.json").is_file():
         return out

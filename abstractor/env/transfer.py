@@ -40,11 +40,10 @@ from abstractor.contracts.backend import Simulation
 from abstractor.contracts.shield import Shield
 from abstractor.data.metadata import collection_key
 from abstractor.dynamics.checkpoint import context_length, load_model, read_meta
-from abstractor.dynamics.train import selected_checkpoint, train_dir
 from abstractor.env.backend_provider import BackendProvider
 from abstractor.env.build import build_backend, build_shield, build_task, derived_plugins
-from abstractor.env.learn import history_length, learn, learn_dir, learn_key, reference_length
-from abstractor.env.references import Segment, record_references, recordings_dir
+from abstractor.env.learn import history_length, learn_key, reference_length
+from abstractor.env.references import Segment, record_references
 from abstractor.env.rendering import missing_gl_context, render_error
 from abstractor.env.task_env import TaskEnv
 from abstractor.errors import UsageError
@@ -91,38 +90,41 @@ def load_policy(policy_dir: Path) -> Any:
 
 def transfer(
     spec: AbstractionSpec,
-    runs_dir: str | Path = "runs",
-    policy_dir: Path | None = None,
+    policy_dir: Path,
+    out: Path,
+    nrd: Path,
+    recordings: Path,
+    policy_nrd: Path | None = None,
     say: Callable[[str], None] | None = None,
 ) -> Path:
-    """Evaluate the spec's policy in the backend, or reuse the finished transfer of the same key.
+    """The transfer stage: evaluate the policy in `policy_dir` in the backend into `out`, or reuse the
+    finished transfer there. `abstractor.stages.ensure_transfer` finds these for a spec.
 
     Each of the task's batteries (`Task.batteries`) runs one episode per env on fresh rest-start
     recordings; `transfer.json` holds, per battery, every episode's summary and the battery's summary
     table (`Task.summarize_episode`, `Task.summarize_battery`) and the shield it ran with (plugin
     and params, `Battery.shield_overrides` merged in; null without one); its top-level "references"
-    and "summary" repeat the first battery.
+    and "summary" repeat the first battery. `out` appears only once complete.
 
     Args:
+        nrd: An NRD checkpoint of the spec (its projection and context length say what the policy
+            observes and how much history a start needs).
+        recordings: Where the rest-start recordings are read from or written to (`recordings_dir`).
+        policy_nrd: The NRD checkpoint the policy was trained in: the first battery runs inside it
+            too; None skips that.
         say: Where progress lines go (recording the starts, each battery's steps with an ETA).
 
     Returns:
-        The ``transfer.json`` in `transfer_dir`.
+        The ``transfer.json`` in `out`.
     """
-    if policy_dir is None:
-        policy_dir = learn_dir(spec, runs_dir)
-        if not (policy_dir / "policy.pt").is_file():
-            learn(spec, runs_dir)
     load_policy(policy_dir)  # fails with a sentence when there is none
-    own = Path(policy_dir).resolve() == learn_dir(spec, runs_dir).resolve()
-    out = transfer_dir(spec, runs_dir, None if own else policy_dir)
     if (out / "transfer.json").is_file():
         return out / "transfer.json"
     tmp = out.with_name(f"{out.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        _transfer(spec, runs_dir, policy_dir, tmp, say or (lambda _: None))
+        _transfer(spec, policy_dir, nrd, recordings, policy_nrd, tmp, say or (lambda _: None))
         try:
             tmp.rename(out)
         except OSError:  # another process finished the same transfer first
@@ -134,11 +136,16 @@ def transfer(
 
 
 def _transfer(
-    spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path, out_dir: Path, say: Callable[[str], None]
+    spec: AbstractionSpec,
+    policy_dir: Path,
+    nrd: Path,
+    recordings: Path,
+    checkpoint: Path | None,
+    out_dir: Path,
+    say: Callable[[str], None],
 ) -> None:
     """The transfer of `policy_dir`, written into `out_dir` (``transfer.json``, ``frames/``)."""
-    nrd = train_dir(spec, runs_dir)
-    meta = read_meta(selected_checkpoint(nrd))
+    meta = read_meta(nrd)
     projection = meta.projection
     backend = build_backend(spec)
     derived = derived_plugins(spec, projection)
@@ -147,11 +154,11 @@ def _transfer(
     length = reference_length(spec)
     starts: dict[str, list[Segment]] = {}
     say(f"  transfer: {spec.transfer.references_per_regime} rest-start references per regime "
-        f"({', '.join(regimes)}), recorded or read from {recordings_dir(spec, runs_dir)} ...")  # fmt: skip
+        f"({', '.join(regimes)}), recorded or read from {recordings} ...")  # fmt: skip
     for regime in regimes:
         starts[regime] = record_references(spec, backend, projection, derived, regime,
                                            spec.transfer.references_per_regime, length, history, spec.transfer.seed,
-                                           recordings_dir(spec, runs_dir))  # fmt: skip
+                                           recordings)  # fmt: skip
     # Every task's evaluation params: deterministic per env, seeded by the battery's seed.
     evaluation: dict[str, object] = {"evaluation": True, "seed": spec.transfer.seed}
     probe = BackendProvider(spec, backend, projection, derived, tuple(spec.regimes), 1)
@@ -182,7 +189,6 @@ def _transfer(
         }
     first = next(iter(out["batteries"].values()))
     out["references"], out["summary"] = first["episodes"], first["summary"]
-    checkpoint = policy_nrd(spec, runs_dir, policy_dir)
     if checkpoint is not None:
         battery = batteries[0]
         segments = _battery_segments(battery, regimes, starts)
@@ -198,18 +204,6 @@ def _battery_segments(
     """The starts a battery runs from: its regimes' (default: every transfer regime), at most its `num_envs`."""
     segments = [s for r in (battery.regimes or regimes) for s in starts[r]]
     return segments if battery.num_envs is None else segments[: battery.num_envs]
-
-
-def policy_nrd(spec: AbstractionSpec, runs_dir: str | Path, policy_dir: Path) -> Path | None:
-    """The NRD checkpoint `policy_dir` was trained in: its ``done.json`` names it; a policy stage
-    without the name is the spec's own (its selected NRD) or unknown (None)."""
-    done = Path(policy_dir) / "done.json"
-    recorded = json.loads(done.read_text()).get("nrd") if done.is_file() else None
-    if recorded is not None:
-        return Path(recorded) if Path(recorded).is_file() else None
-    if Path(policy_dir).resolve() == learn_dir(spec, runs_dir).resolve():
-        return selected_checkpoint(train_dir(spec, runs_dir))
-    return None
 
 
 @torch.no_grad()

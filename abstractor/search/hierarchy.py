@@ -43,13 +43,14 @@ def level2(spec: AbstractionSpec, runs_dir: Path, progress: TrainProgress | None
         {"train_key", "reused", "wall_s", "one_step_loss", "score", "horizon_s", "err_per_distance"
         (regime -> value), "barely_moving", "selected_epoch", "step_flops", "n_params", "state_dim"}.
     """
-    from abstractor.dynamics.train import selected_checkpoint, train, train_dir, train_key
+    from abstractor.dynamics.train import selected_checkpoint, train_dir, train_key
+    from abstractor.stages import ensure_nrd
 
     started = time.perf_counter()
     out = train_dir(spec, runs_dir)
     reused = (out / "selection.json").is_file()
     if not reused:
-        train(spec, runs_dir, progress)
+        ensure_nrd(spec, runs_dir, progress)
     selection = json.loads((out / "selection.json").read_text())
     history = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     record = next(h for h in history if h["epoch"] == selection["selected_epoch"])
@@ -145,8 +146,9 @@ def level3(
 
 def _level3_once(spec: AbstractionSpec, runs_dir: Path, metric: TransferMetric, say: Say) -> dict[str, Any]:
     """One policy of `spec` learned and transferred, or read back from its cached transfer."""
-    from abstractor.env.learn import learn, learn_dir
-    from abstractor.env.transfer import transfer, transfer_dir
+    from abstractor.env.learn import learn_dir
+    from abstractor.env.transfer import transfer_dir
+    from abstractor.stages import ensure_policy, ensure_transfer
 
     policy = learn_dir(spec, runs_dir)
     cached = transfer_dir(spec, runs_dir) / "transfer.json"
@@ -157,8 +159,8 @@ def _level3_once(spec: AbstractionSpec, runs_dir: Path, metric: TransferMetric, 
         # The learner's own console output (model summaries, per-iteration tables) goes to the log;
         # `say` keeps reporting progress on the caller's console.
         with log.open("a") as handle, contextlib.redirect_stdout(handle), contextlib.redirect_stderr(handle):
-            learn(spec, runs_dir, say)
-            cached = transfer(spec, runs_dir)
+            ensure_policy(spec, runs_dir, say)
+            cached = ensure_transfer(spec, runs_dir)
     value, rows, battery = transfer_value(json.loads(cached.read_text()), metric)
     return {"reused": reused, "battery": battery, "value": value, "rows": rows, "policy_dir": str(policy),
             "log": str(log)}  # fmt: skip
