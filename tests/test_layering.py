@@ -56,3 +56,40 @@ def test_no_module_of_the_core_or_the_plugins_is_over_400_lines() -> None:
         str(path.relative_to(ROOT)): len(path.read_text(encoding="utf-8").splitlines()) for path in files
     }
     assert {path: lines for path, lines in lengths.items() if lines > LINE_LIMIT} == {}
+
+
+STAGE_FUNCTIONS = {
+    "abstractor/data/collect.py": ("abstractor.data", "collect"),
+    "abstractor/dynamics/train.py": ("abstractor.dynamics.train", "train"),
+    "abstractor/env/learn.py": ("abstractor.env.learn", "learn"),
+    "abstractor/env/transfer.py": ("abstractor.env.transfer", "transfer"),
+}
+"""Each stage's module and the function that runs it."""
+
+STAGE_NAMES = {"collect", "prepare", "train", "fit", "learn", "transfer"}
+
+
+def imported_names(path: Path) -> set[tuple[str, str]]:
+    """(module, name) of every ``from module import name`` in a file, at any depth."""
+    return {
+        (node.module, alias.name)
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0
+        for alias in node.names
+    }
+
+
+def test_no_stage_calls_another_stage() -> None:
+    """A stage takes the artifacts it reads; only `abstractor.stages` makes them exist (and `refine`,
+    which runs the stages on its rounds' own data and NRDs)."""
+    stage_modules = {module for module, _ in STAGE_FUNCTIONS.values()} | {"abstractor.data.collect"}
+    offenders = {}
+    for file in STAGE_FUNCTIONS:
+        names = {
+            f"{module}.{name}"
+            for module, name in imported_names(ROOT / file)
+            if (name in STAGE_NAMES and module in stage_modules) or module == "abstractor.stages"
+        }
+        if names:
+            offenders[file] = sorted(names)
+    assert offenders == {}

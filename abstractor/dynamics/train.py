@@ -70,7 +70,7 @@ def train_dir(spec: AbstractionSpec, runs_dir: str | Path) -> Path:
     return run_dir(spec, runs_dir) / f"nrd-{train_key(spec)}"
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Prepared:
     """Everything training and evaluation share, built once."""
 
@@ -159,8 +159,10 @@ def prepare(
     meta = CheckpointMeta(spec.model.plugin, dict(spec.model.params), projection, normalization,
                           dataset.collection_key, spec.model_dump_json(), epoch=-1,
                           ensemble=spec.model.ensemble)  # fmt: skip
-    return Prepared(spec, dataset, projection, normalization, regimes, eval_regimes, cache, train_ids,
-                    eval_episodes, weights, meta, episode_weights)  # fmt: skip
+    return Prepared(spec=spec, dataset=dataset, projection=projection, normalization=normalization,
+                    regimes=regimes, eval_regimes=eval_regimes, cache=cache, train_ids=train_ids,
+                    eval_episodes=eval_episodes, weights=weights, meta=meta,
+                    episode_weights=episode_weights)  # fmt: skip
 
 
 def _val_ids(dataset: Dataset, regime: str) -> list[int]:
