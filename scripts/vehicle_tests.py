@@ -1,0 +1,270 @@
+"""The HMMWV tested as a vehicle: each measured number printed beside its target (issue 21).
+
+    .venv/bin/python scripts/vehicle_tests.py [--json OUT] [--only NAME ...]
+
+Every test drives `plugins.vehicle.backend.VehicleSim` (the simulator the datasets come from) with
+its own closed-loop driver and reads the backend's signals. The targets come from the vehicle's own
+numbers (`plugins.vehicle.hmmwv.HMMWV`, the MuJoCo model's masses and centre of mass) or from the
+closed forms named beside them; the real vehicle's figures are printed for comparison only.
+
+- static: tyre deflection under the static corner load against Fz/Cz (TMeasy Cz of Chrono's two HMMWV
+  sets); static soil sinkage against Bekker's closed form for a rigid wheel.
+- turn: lateral load transfer in a steady turn against m·a_y·h/track (and each axle's share).
+- braking: the front axle's load gain under full braking against m·a_x·h/wheelbase.
+- split_mu: one front tyre on a frictionless patch (priority contact, friction 0; a lifted wheel
+  reacts no torque either): full throttle for 3 s; open differentials spin that wheel and the
+  vehicle gains < 0.5 m/s.
+- top_speed: full throttle on flat; the top speed against the one the torque map, top gear, driveline
+  efficiency, drag, rolling resistance and engine cut-off allow; 0-50 km/h time.
+- understeer: a constant steering command at rising speeds; the understeer gradient
+  d(δ − L·r/v)/d(a_y), positive for understeer.
+- bumpy: the excitation's episodes on the bumpy terrain; rollovers counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from plugins.vehicle.backend import CATALOG, TerrainParams, VehicleParams, VehicleSim
+from plugins.vehicle.hmmwv import HMMWV, engine_torque
+
+DT = 0.02
+CORNERS = ("fl", "fr", "rl", "rr")
+CZ = {"json": 235_455.0, "cpp": 411_121.0}
+"""TMeasy vertical stiffness (N/m) of Chrono's two HMMWV sets (digest, Wheel and tyres)."""
+G = 9.81
+Row = dict[str, Any]
+
+
+class Drive:
+    """A VehicleSim read by signal name, with a speed-holding throttle."""
+
+    def __init__(self, terrain: str = "flat", seed: int = 0, **regime: Any) -> None:
+        self.sim = VehicleSim(VehicleParams(), TerrainParams(terrain=terrain, **regime), seed, DT)  # type: ignore[arg-type]
+        self.sim.reset()
+        self.signals = self.read()
+        self.info: Any = None
+
+    def read(self) -> dict[str, float]:
+        return dict(zip(CATALOG.names, self.sim.read().tolist(), strict=True))
+
+    def step(self, steering: float, throttle: float, braking: float) -> dict[str, float]:
+        self.info = self.sim.step(np.array([steering, throttle, braking]))
+        self.signals = self.read()
+        return self.signals
+
+    def hold(self, speed: float, steering: float, seconds: float) -> list[dict[str, float]]:
+        """Hold `speed` (m/s, P throttle, brake when 1 m/s over) with a constant steering command."""
+        out = []
+        for _ in range(round(seconds / DT)):
+            error = speed - self.signals["chassis.vel_body.x"]
+            self.step(
+                steering, float(np.clip(0.4 * error, 0.0, 1.0)), float(np.clip(-0.3 * (error + 1.0), 0, 1))
+            )
+            out.append(self.signals)
+        return out
+
+    def mass_and_cg(self) -> tuple[float, float]:
+        """Total mass (kg) and centre-of-mass height above the ground (m) of the MuJoCo model."""
+        m, d = self.sim.model, self.sim.data
+        return float(m.body_subtreemass[0]), float(d.subtree_com[0][2])
+
+
+def normals(rows: list[dict[str, float]]) -> np.ndarray:
+    return np.array([[r[f"wheel.{c}.normal_force"] for c in CORNERS] for r in rows]).mean(axis=0)
+
+
+def static() -> list[Row]:
+    out: list[Row] = []
+    car = Drive()
+    fz = np.array([car.signals[f"wheel.{c}.normal_force"] for c in CORNERS])
+    spec = car.sim.spec
+    heights = np.array([car.sim.data.xpos[body][2] for body in car.sim.wheels])
+    deflection = spec.tire_radius - heights
+    for name, cz in CZ.items():
+        target = fz / cz
+        out.append({"test": "static", "quantity": f"tyre deflection, front / rear (m), Cz {name} {cz:.0f} N/m",
+                    "measured": [float(deflection[0]), float(deflection[2])], "target": [float(target[0]), float(target[2])],
+                    "tolerance": "10 %", "pass": bool(np.all(np.abs(deflection - target) <= 0.1 * target))})  # fmt: skip
+    soil = Drive("soft_soil")
+    params = soil.sim.soil_params
+    assert params is not None
+    for k, c in ((0, "front"), (2, "rear")):
+        load = soil.signals[f"wheel.{CORNERS[k]}.normal_force"]
+        sinkage = soil.signals[f"wheel.{CORNERS[k]}.sinkage"]
+        # Bekker's rigid-wheel sinkage: z0 = [3W / ((3 - n)(k_c + b k_phi) sqrt(D))]^(2 / (2n + 1)).
+        b, n, diameter = spec.tire_width, params.n, 2 * spec.tire_radius
+        bekker = (3 * load / ((3 - n) * (params.k_c + b * params.k_phi) * math.sqrt(diameter))) ** (
+            2 / (2 * n + 1)
+        )
+        out.append({"test": "static", "quantity": f"soil sinkage, {c} wheel at {load:.0f} N (m)", "measured": sinkage,
+                    "target": bekker, "tolerance": "10 %", "pass": abs(sinkage - bekker) <= 0.1 * bekker})  # fmt: skip
+    return out
+
+
+def turn() -> list[Row]:
+    car = Drive()
+    mass, height = car.mass_and_cg()
+    spec = car.sim.spec
+    car.hold(10.0, 0.25, 12.0)
+    rows = car.hold(10.0, 0.25, 4.0)
+    fz = normals(rows)
+    a_y = float(np.mean([r["chassis.vel_body.x"] * r["chassis.ang_vel_body.z"] for r in rows]))
+    # Load moves to the outer (right, for a left turn) wheels: (F_outer - F_inner) / 2 per axle.
+    front, rear = (fz[1] - fz[0]) / 2, (fz[3] - fz[2]) / 2
+    if a_y < 0:
+        front, rear = -front, -rear
+    target = mass * abs(a_y) * height / spec.track
+    total = front + rear
+    return [{"test": "turn", "quantity": f"lateral load transfer at a_y {a_y:.2f} m/s^2 (N); front share {front / total:.0%}",
+             "measured": float(total), "target": target, "tolerance": "15 %", "pass": abs(total - target) <= 0.15 * target}]  # fmt: skip
+
+
+def braking() -> list[Row]:
+    car = Drive()
+    mass, height = car.mass_and_cg()
+    spec = car.sim.spec
+    car.hold(15.0, 0.0, 10.0)
+    still = normals(car.hold(15.0, 0.0, 2.0))
+    rows = []
+    for _ in range(round(1.5 / DT)):
+        rows.append(car.step(0.0, 0.0, 1.0))
+        if rows[-1]["chassis.vel_body.x"] < 3.0:
+            break
+    window = rows[round(0.4 / DT) :]
+    speeds = np.array([r["chassis.vel_body.x"] for r in window])
+    a_x = float(-(speeds[-1] - speeds[0]) / (DT * (len(speeds) - 1)))
+    gain = float(normals(window)[:2].sum() - still[:2].sum())
+    target = mass * a_x * height / spec.wheelbase
+    return [{"test": "braking", "quantity": f"front axle load gain at a_x -{a_x:.2f} m/s^2 (N)", "measured": gain,
+             "target": target, "tolerance": "15 %", "pass": abs(gain - target) <= 0.15 * target}]  # fmt: skip
+
+
+def split_mu() -> list[Row]:
+    car = Drive()
+    m, mj = car.sim.model, car.sim.mj
+    tire = car.sim.tires[0]
+    m.geom_friction[tire] = [0.0, 0.0, 0.0]
+    m.geom_priority[tire] = 1  # this tyre's friction (zero) overrides the ground's
+    car.sim.reset()
+    car.signals = car.read()
+    assert mj is not None
+    start = car.signals["chassis.vel_body.x"]
+    rows = [car.step(0.0, 1.0, 0.0) for _ in range(round(3.0 / DT))]
+    gain = rows[-1]["chassis.vel_body.x"] - start
+    spin = rows[-1]["wheel.fl.omega"], float(np.mean([rows[-1][f"wheel.{c}.omega"] for c in CORNERS[1:]]))
+    return [{"test": "split_mu", "quantity": f"speed gained in 3 s, FL on zero friction (m/s); FL / others "
+             f"{spin[0]:.0f} / {spin[1]:.1f} rad/s", "measured": float(gain), "target": 0.5, "tolerance": "below",
+             "pass": gain < 0.5}]  # fmt: skip
+
+
+def predicted_top_speed(spec: HMMWV, mass: float) -> float:
+    """Speed (m/s) where the top gear's wheel force meets drag and rolling resistance, or the cut-off's."""
+    overall = 1.0 / (spec.gear_ratios[-1] * spec.conical_ratio)
+    best = 0.0
+    for v in np.arange(1.0, 60.0, 0.01):
+        rpm = v / spec.tire_radius * overall * 60 / (2 * math.pi)
+        drive = float(engine_torque(spec, rpm, 1.0)) * overall * spec.driveline_efficiency / spec.tire_radius
+        resist = 0.5 * spec.air_density * spec.drag_area * v * v + spec.rolling_resistance * mass * G
+        if drive < resist:
+            break
+        best = float(v)
+    return best
+
+
+def top_speed() -> list[Row]:
+    car = Drive()
+    mass, _ = car.mass_and_cg()
+    speeds, t50 = [], math.nan
+    for k in range(round(120.0 / DT)):
+        speeds.append(car.step(0.0, 1.0, 0.0)["chassis.vel_body.x"])
+        if math.isnan(t50) and speeds[-1] >= 50 / 3.6:
+            t50 = (k + 1) * DT
+    top = float(np.mean(speeds[-round(5.0 / DT) :]))
+    target = predicted_top_speed(car.sim.spec, mass)
+    return [
+        {"test": "top_speed", "quantity": "top speed on flat (m/s); the real HMMWV: about 31", "measured": top,
+         "target": target, "tolerance": "10 %", "pass": abs(top - target) <= 0.1 * target},
+        {"test": "top_speed", "quantity": "0-50 km/h (s)", "measured": t50, "target": None, "tolerance": "printed",
+         "pass": None},
+    ]  # fmt: skip
+
+
+def understeer() -> list[Row]:
+    points = []
+    for speed in (4.0, 7.0, 10.0, 13.0):
+        car = Drive()
+        car.hold(speed, 0.3, 10.0)
+        rows = car.hold(speed, 0.3, 3.0)
+        v = np.mean([r["chassis.vel_body.x"] for r in rows])
+        r = np.mean([r["chassis.ang_vel_body.z"] for r in rows])
+        delta = np.mean([(r_["steering.fl.angle"] + r_["steering.fr.angle"]) / 2 for r_ in rows])
+        points.append((v * r, delta - car.sim.spec.wheelbase * r / v))
+    a_y, excess = np.array(points).T
+    gradient = float(np.polyfit(a_y, excess, 1)[0])  # rad per m/s^2
+    return [{"test": "understeer", "quantity": "understeer gradient (deg/g), a_y "
+             + ", ".join(f"{a:.1f}" for a in a_y) + " m/s^2", "measured": math.degrees(gradient) * G,
+             "target": 0.0, "tolerance": "above", "pass": gradient > 0}]  # fmt: skip
+
+
+def bumpy(episodes: int = 6) -> list[Row]:
+    from abstractor import registry as reg
+    from abstractor.registry import validate_params
+
+    info = reg.excitations.get("vehicle_maneuvers")
+    excitation = info.obj(validate_params(info.params, {}))
+    commands = CATALOG.of_kind("command")
+    rolled, reasons = 0, []
+    for seed in range(episodes):
+        car = Drive("bumpy", seed)
+        maneuver = excitation.episode(np.random.default_rng(seed), commands, DT)
+        for command in maneuver.commands:
+            car.step(*command)
+            if car.info.unstable or car.info.terminated:
+                reasons.append(car.info.reason)
+                rolled += "rollover" in (car.info.reason or "")
+                break
+    return [{"test": "bumpy", "quantity": f"rollovers in {episodes} excitation episodes on bumpy (ends: "
+             f"{', '.join(reasons) or 'none'})", "measured": rolled, "target": 0, "tolerance": "equal",
+             "pass": rolled == 0}]  # fmt: skip
+
+
+TESTS: dict[str, Callable[[], list[Row]]] = {
+    "static": static, "turn": turn, "braking": braking, "split_mu": split_mu, "top_speed": top_speed,
+    "understeer": understeer, "bumpy": bumpy,
+}  # fmt: skip
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, list):
+        return " / ".join(_fmt(v) for v in value)
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", type=Path, help="also write the rows here")
+    parser.add_argument("--only", nargs="*", choices=sorted(TESTS), help="run only these tests")
+    args = parser.parse_args()
+    rows: list[Row] = []
+    for name in args.only or TESTS:
+        for row in TESTS[name]():
+            rows.append(row)
+            verdict = {True: "PASS", False: "FAIL", None: ""}[row["pass"]]
+            print(f"{row['test']:<11}{row['quantity']:<88}{_fmt(row['measured']):>18}  target "
+                  f"{_fmt(row['target']):>18} ({row['tolerance']})  {verdict}", flush=True)  # fmt: skip
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2, default=lambda v: v.item()))  # numpy scalars
+
+
+if __name__ == "__main__":
+    main()
