@@ -8,14 +8,15 @@ numbers (`plugins.vehicle.hmmwv.HMMWV`, the MuJoCo model's masses and centre of 
 closed forms named beside them; the real vehicle's figures are printed for comparison only.
 
 - static: tyre deflection under the static corner load against Fz/Cz (TMeasy Cz of Chrono's two HMMWV
-  sets); static soil sinkage against Bekker's closed form for a rigid wheel.
+  sets); static soil sinkage against Bekker's pressure-sinkage law integrated over the footprint of a
+  rigid wheel at rest (`static_sinkage`).
 - turn: lateral load transfer in a steady turn against m·a_y·h/track (and each axle's share).
 - braking: the front axle's load gain under full braking against m·a_x·h/wheelbase.
-- split_mu: one front tyre on a frictionless patch (priority contact, friction 0; a lifted wheel
+- split_mu: one front tyre on a frictionless patch (its TMeasy friction scaled to 0; a lifted wheel
   reacts no torque either): full throttle for 3 s; open differentials spin that wheel and the
   vehicle gains < 0.5 m/s.
-- top_speed: full throttle on flat; the top speed against the one the torque map, top gear, driveline
-  efficiency, drag, rolling resistance and engine cut-off allow; 0-50 km/h time.
+- top_speed: full throttle on flat; the top speed against the one the torque map, converter, top
+  gear, drag, rolling resistance and engine cut-off allow; 0-50 km/h time.
 - understeer: a constant steering command at rising speeds; the understeer gradient
   d(δ − L·r/v)/d(a_y), positive for understeer.
 - bumpy: the excitation's episodes on the bumpy terrain; rollovers counted.
@@ -32,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from plugins.vehicle.backend import CATALOG, TerrainParams, VehicleParams, VehicleSim
+from plugins.vehicle.backend import CATALOG, TYRE, TerrainParams, VehicleParams, VehicleSim
+from plugins.vehicle.driveline import RAD_S_PER_RPM, Driveline, converter
 from plugins.vehicle.hmmwv import HMMWV, engine_torque
 
 DT = 0.02
@@ -81,31 +83,49 @@ def normals(rows: list[dict[str, float]]) -> np.ndarray:
     return np.array([[r[f"wheel.{c}.normal_force"] for c in CORNERS] for r in rows]).mean(axis=0)
 
 
+def static_sinkage(load: float, radius: float, width: float, k: float, n: float) -> float:
+    """Sinkage z0 (m) of a rigid wheel at rest under `load`: Bekker's pressure k·z^n integrated over
+    the whole footprint under the circle, W = b·∫ k·(z0 − (R − √(R² − x²)))^n dx (both halves: a wheel at
+    rest loads its front and rear alike; the rolling closed form loads the front half only)."""
+    low, high = 1e-5, radius
+    for _ in range(80):
+        z0 = 0.5 * (low + high)
+        half = math.sqrt(radius**2 - (radius - z0) ** 2)
+        x = np.linspace(-half, half, 4001)
+        depth = np.maximum(z0 - (radius - np.sqrt(radius**2 - x**2)), 0.0)
+        carried = width * k * float(np.trapezoid(depth**n, x))
+        low, high = (z0, high) if carried < load else (low, z0)
+    return 0.5 * (low + high)
+
+
 def static() -> list[Row]:
     out: list[Row] = []
     car = Drive()
     fz = np.array([car.signals[f"wheel.{c}.normal_force"] for c in CORNERS])
     spec = car.sim.spec
     heights = np.array([car.sim.data.xpos[body][2] for body in car.sim.wheels])
-    deflection = spec.tire_radius - heights
+    deflection = TYRE.r0 - heights
     for name, cz in CZ.items():
         target = fz / cz
-        out.append({"test": "static", "quantity": f"tyre deflection, front / rear (m), Cz {name} {cz:.0f} N/m",
+        used = (
+            abs(cz - TYRE.cz) < 1.0
+        )  # the backend's tyre is one of the two sets; the other is for comparison
+        out.append({"test": "static", "quantity": f"tyre deflection, front / rear (m), Cz {name} {cz:.0f} N/m"
+                    + ("" if used else " (the other set, not the backend's)"),
                     "measured": [float(deflection[0]), float(deflection[2])], "target": [float(target[0]), float(target[2])],
-                    "tolerance": "10 %", "pass": bool(np.all(np.abs(deflection - target) <= 0.1 * target))})  # fmt: skip
+                    "tolerance": "10 %" if used else "printed",
+                    "pass": bool(np.all(np.abs(deflection - target) <= 0.1 * target)) if used else None})  # fmt: skip
     soil = Drive("soft_soil")
     params = soil.sim.soil_params
     assert params is not None
     for k, c in ((0, "front"), (2, "rear")):
         load = soil.signals[f"wheel.{CORNERS[k]}.normal_force"]
         sinkage = soil.signals[f"wheel.{CORNERS[k]}.sinkage"]
-        # Bekker's rigid-wheel sinkage: z0 = [3W / ((3 - n)(k_c + b k_phi) sqrt(D))]^(2 / (2n + 1)).
-        b, n, diameter = spec.tire_width, params.n, 2 * spec.tire_radius
-        bekker = (3 * load / ((3 - n) * (params.k_c + b * params.k_phi) * math.sqrt(diameter))) ** (
-            2 / (2 * n + 1)
+        target = static_sinkage(
+            load, spec.tire_radius, spec.tire_width, params.k_c / spec.tire_width + params.k_phi, params.n
         )
         out.append({"test": "static", "quantity": f"soil sinkage, {c} wheel at {load:.0f} N (m)", "measured": sinkage,
-                    "target": bekker, "tolerance": "10 %", "pass": abs(sinkage - bekker) <= 0.1 * bekker})  # fmt: skip
+                    "target": target, "tolerance": "10 %", "pass": abs(sinkage - target) <= 0.1 * target})  # fmt: skip
     return out
 
 
@@ -149,31 +169,48 @@ def braking() -> list[Row]:
 
 def split_mu() -> list[Row]:
     car = Drive()
-    m, mj = car.sim.model, car.sim.mj
-    tire = car.sim.tires[0]
-    m.geom_friction[tire] = [0.0, 0.0, 0.0]
-    m.geom_priority[tire] = 1  # this tyre's friction (zero) overrides the ground's
+    car.sim.mu_scale[0] = 0.0  # the FL tyre on a frictionless patch (it then reacts no torque)
     car.sim.reset()
     car.signals = car.read()
-    assert mj is not None
     start = car.signals["chassis.vel_body.x"]
     rows = [car.step(0.0, 1.0, 0.0) for _ in range(round(3.0 / DT))]
     gain = rows[-1]["chassis.vel_body.x"] - start
     spin = rows[-1]["wheel.fl.omega"], float(np.mean([rows[-1][f"wheel.{c}.omega"] for c in CORNERS[1:]]))
+    # Open differentials give the three gripping wheels the torque the free wheel reacts, J·dω/dt while
+    # it spins up, so the vehicle gains about 3·J·Δω/(r·m) (J: the free wheel with its axle and its
+    # share of the shafts, first gear; the shaft shares fall in higher gears).
+    mass, _ = car.mass_and_cg()
+    front, _, mean = car.sim.driveline.lumped_inertias(0)
+    inertia = (
+        car.sim.spec.wheel_inertia[1] + car.sim.driveline.data.wheel_axle_inertia + front / 4 + mean / 16
+    )
+    bound = 3 * inertia * spin[0] / (TYRE.r0 * mass)
     return [{"test": "split_mu", "quantity": f"speed gained in 3 s, FL on zero friction (m/s); FL / others "
-             f"{spin[0]:.0f} / {spin[1]:.1f} rad/s", "measured": float(gain), "target": 0.5, "tolerance": "below",
-             "pass": gain < 0.5}]  # fmt: skip
+             f"{spin[0]:.0f} / {spin[1]:.1f} rad/s; spin-up momentum bound 3·J·Δω/(r·m) {bound:.2f} m/s (J {inertia:.1f})",
+             "measured": float(gain), "target": 0.5, "tolerance": "below", "pass": gain < 0.5}]  # fmt: skip
 
 
 def predicted_top_speed(spec: HMMWV, mass: float) -> float:
-    """Speed (m/s) where the top gear's wheel force meets drag and rolling resistance, or the cut-off's."""
-    overall = 1.0 / (spec.gear_ratios[-1] * spec.conical_ratio)
+    """Speed (m/s) where the top gear's wheel force meets drag and rolling resistance.
+
+    At each speed the crank runs where its full-throttle torque (map plus losses, with the map's
+    cut-off) equals the converter's impeller torque; the wheels get the turbine torque through the
+    top gear and the conical gears (lossless shafts). Tyre rolling radius: the unloaded one.
+    """
+    drive = Driveline(spec)
+    data, radius = drive.data, TYRE.r0
+    top = data.gear_ratios[-1]
     best = 0.0
     for v in np.arange(1.0, 60.0, 0.01):
-        rpm = v / spec.tire_radius * overall * 60 / (2 * math.pi)
-        drive = float(engine_torque(spec, rpm, 1.0)) * overall * spec.driveline_efficiency / spec.tire_radius
-        resist = 0.5 * spec.air_density * spec.drag_area * v * v + spec.rolling_resistance * mass * G
-        if drive < resist:
+        turbine = v / radius / (drive.conical * top)
+        low, high = turbine, 4000 * RAD_S_PER_RPM  # the crank turns at least as fast as the turbine
+        for _ in range(60):
+            mid = 0.5 * (low + high)
+            surplus = float(engine_torque(spec, mid / RAD_S_PER_RPM, 1.0)) - converter(data, mid, turbine)[0]
+            low, high = (mid, high) if surplus > 0 else (low, mid)
+        force = converter(data, low, turbine)[1] / (top * drive.conical) / radius
+        resist = 0.5 * spec.air_density * spec.drag_area * v * v + TYRE.rr * mass * G
+        if force < resist:
             break
         best = float(v)
     return best

@@ -22,8 +22,8 @@ PINNED = {
     # plugin name: (backend module, version, sha256 of its source files)
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
-        "3",
-        "d52c3e2a70d6d43ac0bffa7f097a38b659274b732851fc8ec770171b3efb0182",
+        "4",
+        "2dd306065e2aab916256d1de378248c5ab7de4dd55b739a797ae05a9f5337e85",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",
@@ -164,11 +164,14 @@ def test_source_files_follow_the_imports() -> None:
     files = [p.relative_to(ROOT).as_posix() for p in source_files(ROOT / "plugins/vehicle/backend.py")]
     assert files == [
         "plugins/vehicle/backend.py",
+        "plugins/vehicle/driveline.py",
         "plugins/vehicle/hmmwv.py",
         "plugins/vehicle/mjcf.py",
-        "plugins/vehicle/powertrain.py",
+        "plugins/vehicle/signals.py",
         "plugins/vehicle/soil.py",
         "plugins/vehicle/terrain.py",
+        "plugins/vehicle/tmeasy.py",
+        "plugins/vehicle/tyres.py",
     ]
     reacher = source_files(ROOT / "examples/reacher/abstractor_reacher/backend.py")
     assert [p.name for p in reacher] == ["backend.py", "model.py"]

@@ -19,7 +19,9 @@ class Corner:
     The double wishbone is modelled as a vertical slide joint at the wheel centre. Spring and shock
     act on the lower arm at motion ratio MR = (spring arm point − LCA chassis point) / (LCA upright
     point − LCA chassis point) in y: (0.543 − 0.307) / (0.787 − 0.307) ≈ 0.49, so wheel rates are
-    k₁·MR², k₃·MR⁴ and c·MR². Travel limits come from the spring stops divided by MR.
+    k₁·MR², k₃·MR⁴ and c·MR². Travel limits come from the spring stops divided by MR: front
+    (0.30 − 0.246)/MR ≈ 0.11 rebound, (0.246 − 0.15)/MR ≈ 0.19 bump; rear (0.35 − 0.306)/MR ≈ 0.09,
+    (0.306 − 0.15)/MR ≈ 0.32.
     """
 
     name: str
@@ -51,10 +53,10 @@ class HMMWV:
             Corner("fl", 1.649, 0.910, True, 167062 * _MR2, 3.6085e7 * _MR4, 19015.57 * _MR2, (-0.11, 0.19)),
             Corner("fr", 1.649, -0.910, True, 167062 * _MR2, 3.6085e7 * _MR4, 19015.57 * _MR2, (-0.11, 0.19)),
             Corner(
-                "rl", -1.653, 0.910, False, 369149 * _MR2, 7.9736e7 * _MR4, 36725.22 * _MR2, (-0.09, 0.20)
+                "rl", -1.653, 0.910, False, 369149 * _MR2, 7.9736e7 * _MR4, 36725.22 * _MR2, (-0.09, 0.32)
             ),
             Corner(
-                "rr", -1.653, -0.910, False, 369149 * _MR2, 7.9736e7 * _MR4, 36725.22 * _MR2, (-0.09, 0.20)
+                "rr", -1.653, -0.910, False, 369149 * _MR2, 7.9736e7 * _MR4, 36725.22 * _MR2, (-0.09, 0.32)
             ),
         )
     )
@@ -120,16 +122,7 @@ class HMMWV:
     engine_loss_rpm: tuple[float, ...] = (0, 1000, 2000, 3000)
     engine_loss_torque: tuple[float, ...] = (0, -50, -70, -90)
     idle_rpm: float = 800.0  # not in the data; the lowest rpm of the map
-    # Automatic transmission (SimpleMap): forward ratios, shift points; conical gear 0.2 front and rear.
-    gear_ratios: tuple[float, ...] = (0.1708, 0.2791, 0.4218, 0.6223, 1.0173, 1.5361)
-    upshift_rpm: tuple[float, ...] = (2226, 2225, 2210, 2226, 2225, 2700)
-    downshift_rpm: float = 1000.0
-    shift_latency: float = 0.5  # s; the shafts model uses 1.0
-    conical_ratio: float = 0.2
-    # Torque converter (shafts model) approximated by a torque ratio falling from 2.0 at stall to 1.0.
-    converter_stall_ratio: float = 2.0
-    converter_coupling_rpm: float = 1500.0
-    driveline_efficiency: float = 0.9  # assumed
+    conical_ratio: float = 0.2  # front and rear; the gearbox and converter: plugins/vehicle/driveline.py
     # Brakes: 4000 N*m per wheel.
     max_brake_torque: float = 4000.0
     # Aerodynamic drag, not in the data: Cd 0.7 x frontal area 3.6 m^2 (a boxy 2.2 m wide vehicle).

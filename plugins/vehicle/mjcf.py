@@ -1,16 +1,22 @@
 """MJCF of the HMMWV-class vehicle on a terrain.
 
 Per corner: a vertical slide joint (the suspension, linear wheel rate as joint stiffness; the cubic
-part is applied by the simulator), a steering hinge on the front corners, and the wheel's spin hinge.
-The tyre is a cylinder; on rigid terrain MuJoCo's soft contact gives its vertical compliance and
-Coulomb friction mu0; on deformable soil the tyre does not collide with the ground and the soil model
-applies its forces instead.
+part is applied by the simulator), a steering hinge on the front corners, and the wheel's spin hinge
+(the axle shaft's 0.4 kg*m² as its armature). The tyre cylinder is drawn but never collides: the
+TMeasy tyre (rigid ground) or the soil model (deformable ground) applies its forces.
+
+The driveline's shafts after the torque converter are geared rigidly to the wheels
+(`plugins.vehicle.driveline`), so their inertia is in the wheels' mass matrix: three hinge joints on
+the chassis, the front and rear differential boxes (with their shafts reflected through the conical
+gear) and the shafts turning with the mean wheel speed (their armature is set per gear by the
+simulator), each held by a fixed-tendon equality to the mean of the speeds it follows.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from plugins.vehicle.driveline import Driveline
 from plugins.vehicle.hmmwv import HMMWV
 
 
@@ -32,30 +38,30 @@ def corner_loads(spec: HMMWV) -> dict[str, float]:
     return {c.name: weight * (front_share if c.steered else 1 - front_share) / 2 for c in spec.corners}
 
 
-def vehicle_xml(spec: HMMWV, ground: str, wheels_collide: bool, timestep: float, hfield: str = "") -> str:
+def vehicle_xml(spec: HMMWV, ground: str, timestep: float, hfield: str, driveline: Driveline) -> str:
     """The full MJCF model.
 
     Args:
         spec: Vehicle parameters.
         ground: The ground geom element.
-        wheels_collide: False on deformable soil (the soil model supplies the tyre forces).
         timestep: Physics step in seconds.
-        hfield: Asset element of a height field, if the ground uses one.
+        hfield: Asset element of a height field, if the ground uses one (else "").
+        driveline: Its shaft inertias (the mean shaft's in first gear).
     """
     loads = corner_loads(spec)
     ride = -spec.wheel_z + spec.tire_radius - 0.01  # chassis origin height over the ground at rest
-    contact = 'contype="1" conaffinity="1"' if wheels_collide else 'contype="0" conaffinity="0"'
+    box_front, box_rear, mean = driveline.lumped_inertias(0)
+    axle = driveline.data.wheel_axle_inertia
     corners = []
     for c in spec.corners:
         springref = -static_deflection(c.k1, c.k3, loads[c.name])
         hub_mass = spec.unsprung_mass - spec.wheel_mass
         wheel = f"""
           <body name="wheel_{c.name}">
-            <joint name="spin_{c.name}" type="hinge" axis="0 1 0" damping="0.5"/>
+            <joint name="spin_{c.name}" type="hinge" axis="0 1 0" damping="0.5" armature="{axle}"/>
             <inertial pos="0 0 0" mass="{spec.wheel_mass}" diaginertia="{" ".join(map(str, spec.wheel_inertia))}"/>
             <geom name="tire_{c.name}" type="cylinder" size="{spec.tire_radius} {spec.tire_width / 2}"
-                  euler="1.5707963 0 0" {contact} rgba="0.12 0.12 0.12 1" friction="{spec.tire_mu} 0.01 0.001"
-                  solref="0.02 1" solimp="0.9 0.95 0.001"/>
+                  euler="1.5707963 0 0" contype="0" conaffinity="0" rgba="0.12 0.12 0.12 1"/>
             <geom type="cylinder" size="0.27 {spec.tire_width / 2 + 0.002}" euler="1.5707963 0 0"
                   contype="0" conaffinity="0" rgba="0.55 0.55 0.5 1" mass="0"/>
           </body>"""
@@ -107,8 +113,30 @@ def vehicle_xml(spec: HMMWV, ground: str, wheels_collide: bool, timestep: float,
       <site name="imu" pos="{com}"/>
       <camera name="chase" mode="trackcom" pos="-9 -5 4" xyaxes="0.5 -0.866 0 0.25 0.144 0.957"/>
       {"".join(corners)}
+      <body name="driveline" pos="0 0 0.1">
+        <inertial pos="0 0 0" mass="0.01" diaginertia="1e-4 1e-4 1e-4"/>
+        <body name="shaft_front"><joint name="shaft_front" type="hinge" axis="0 1 0" armature="{box_front:.6g}"/>
+          <inertial pos="0 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/></body>
+        <body name="shaft_rear"><joint name="shaft_rear" type="hinge" axis="0 1 0" armature="{box_rear:.6g}"/>
+          <inertial pos="0 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/></body>
+        <body name="shaft_mean"><joint name="shaft_mean" type="hinge" axis="0 1 0" armature="{mean:.6g}"/>
+          <inertial pos="0 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/></body>
+      </body>
     </body>
   </worldbody>
+  <tendon>
+    <fixed name="gear_front"><joint joint="shaft_front" coef="1"/><joint joint="spin_fl" coef="-0.5"/>
+      <joint joint="spin_fr" coef="-0.5"/></fixed>
+    <fixed name="gear_rear"><joint joint="shaft_rear" coef="1"/><joint joint="spin_rl" coef="-0.5"/>
+      <joint joint="spin_rr" coef="-0.5"/></fixed>
+    <fixed name="gear_mean"><joint joint="shaft_mean" coef="1"/><joint joint="shaft_front" coef="-0.5"/>
+      <joint joint="shaft_rear" coef="-0.5"/></fixed>
+  </tendon>
+  <equality>
+    <tendon tendon1="gear_front" solref="0.004 1" solimp="0.9999 0.9999 0.001"/>
+    <tendon tendon1="gear_rear" solref="0.004 1" solimp="0.9999 0.9999 0.001"/>
+    <tendon tendon1="gear_mean" solref="0.004 1" solimp="0.9999 0.9999 0.001"/>
+  </equality>
   <actuator>
     {" ".join(actuators)}
   </actuator>
@@ -116,16 +144,13 @@ def vehicle_xml(spec: HMMWV, ground: str, wheels_collide: bool, timestep: float,
 """
 
 
-GROUND_CONTACT = 'contype="1" conaffinity="3"'
-"""The ground collides with tyres (bit 1) and with the hull (bit 2); tyres and hull never collide."""
+GROUND_CONTACT = 'contype="1" conaffinity="2"'
+"""The ground collides with the hull (bit 2); the tyres collide with nothing."""
 
 
 def flat_ground(spec: HMMWV) -> str:
-    """An infinite rigid plane."""
-    return (
-        f'<geom name="ground" type="plane" size="0 0 1" material="ground" {GROUND_CONTACT}'
-        f' friction="{spec.tire_mu} 0.01 0.001"/>'
-    )
+    """An infinite rigid plane (the hull's contact; the tyres' is `plugins.vehicle.tyres`)."""
+    return f'<geom name="ground" type="plane" size="0 0 1" material="ground" {GROUND_CONTACT}/>'
 
 
 def hfield_ground(name: str, size_xy: float, z_range: float, base: float, nrow: int) -> tuple[str, str]:

@@ -7,13 +7,16 @@ the tyre footprint:
 1. elastic trial   σ = K_e · (z_p − z_w)          (z_w: tyre surface height, z_p: plastic surface)
 2. plastic yield   σ_y = (K_c/b + K_φ) · sⁿ       (s: sinkage below the undisturbed level)
    if σ > σ_y: σ = σ_y and the plastic surface drops to z_w + σ/K_e (the rut)
-3. damping         σ += R · max(−v_n, 0)
+3. damping         σ += R · max(v_n, 0)   (v_n: the rim point's speed into the soil along its normal)
 4. shear           τ = (c + σ tan φ)(1 − e^(−j/K)), j = |v_slip| · ℓ / v_roll, where ℓ is the node's
    distance behind the leading edge of the contact patch (Janosi's j = slip · ℓ, per node as in SCM,
    so traction depends on slip like a tyre curve rather than integrating slip forever).
 
-Pressure acts along the tyre-surface normal in the wheel plane (its horizontal part is the
-compaction rolling resistance); shear opposes the slip velocity of the contact. Forces and torques
+Pressure acts on the rim as in Wong's rigid-wheel theory: a node's σ (Bekker's plate pressure, per
+horizontal area h²) loads the rim element above it, of area h²/cos θ, along the rim's inward normal;
+its vertical part is σ·h² (the full plate support; Chrono's SCM applies that vertically) and its
+horizontal part σ·h²·tan θ is the compaction resistance. Damping uses the tyre-surface point's speed
+into the soil along that normal. Shear opposes the slip velocity of the contact. Forces and torques
 are applied at the wheel centre through `xfrc_applied`. Soil forces are local to the footprint: no
 bulldozing and no lateral push from rut walls. The per-node loop is compiled with numba
 (`tests/plugins/test_soil.py` checks it against the formulas in plain numpy).
@@ -201,10 +204,11 @@ def _footprint(
             if sigma > yield_stress:
                 sigma = yield_stress
                 patch[a, b] = z_wheel + sigma / elastic_k
-            # Tyre-surface point (dx·forward − dz·up) relative to the centre; damping on its sinking speed.
+            # Tyre-surface point (dx·forward − dz·up) relative to the centre; damping on its speed into
+            # the soil along the rim's outward normal (the spin moves the point along the rim only).
             ox, oy = dx * forward[0], dx * forward[1]
-            vz = velocity[2] + (omega[0] * oy - omega[1] * ox)
-            sigma = max(sigma + damping * max(-vz, 0.0), 0.0)
+            v_in = (velocity[0] * ox + velocity[1] * oy - velocity[2] * dz) / radius
+            sigma = max(sigma + damping * max(v_in, 0.0), 0.0)
             dxs[count], dzs[count], sigmas[count] = dx, dz, sigma
             out[7] = max(out[7], sinkage)
             count += 1
@@ -228,7 +232,10 @@ def _footprint(
         ox, oy, oz = dx * forward[0], dx * forward[1], -dz
         j = slip_speed * (direction * edge - direction * dx) / roll_speed + 1e-9
         tau = (cohesion + sigma * tan_phi) * (1 - np.exp(-j / janosi_k))
-        fn = sigma * area / radius  # along the inward normal −offset / radius
+        # The node's pressure acts on the rim element above its area h², h²/cos θ (cos θ = dz/R),
+        # along the rim's inward normal −offset/R: its vertical part is σ·h², its horizontal part
+        # the compaction resistance σ·h²·tan θ.
+        fn = sigma * area / dz
         fx = -fn * ox - tau * area * ux
         fy = -fn * oy - tau * area * uy
         fz = -fn * oz
@@ -238,7 +245,7 @@ def _footprint(
         out[3] += oy * fz - oz * fy
         out[4] += oz * fx - ox * fz
         out[5] += ox * fy - oy * fx
-        out[6] += -fn * oz
+        out[6] += fz
 
 
 def reference(grid: SoilGrid, center: np.ndarray, axis: np.ndarray, velocity: np.ndarray,
@@ -283,8 +290,8 @@ def reference(grid: SoilGrid, center: np.ndarray, axis: np.ndarray, velocity: np
     sigma = np.minimum(p.elastic_k * (z_plastic - z_wheel), (p.k_c / width + p.k_phi) * sinkage**p.n)
     grid.scatter(gi, gj, np.minimum(z_plastic, z_wheel + sigma / p.elastic_k))  # yielding nodes sink
     offsets = dx[:, None] * forward - dz[:, None] * up
-    sigma = np.maximum(sigma + p.damping * np.maximum(-(velocity + np.cross(omega, offsets))[:, 2], 0.0), 0.0)
-    f_normal = (sigma * h * h)[:, None] * (-offsets / radius)
+    sigma = np.maximum(sigma + p.damping * np.maximum(offsets @ velocity / radius, 0.0), 0.0)
+    f_normal = (sigma * h * h / dz)[:, None] * (-offsets)
     slip = velocity + np.cross(omega, -radius * up)
     slip[2] = 0.0
     speed, travel = np.linalg.norm(slip), velocity @ forward

@@ -291,7 +291,7 @@ def forces_reference(
 # ----------------------------------------------------------------------------- numba kernel
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _curve(s: float, df0: float, sm: float, fm: float, ss: float, fs: float) -> tuple[float, float]:
     if s <= sm:
         sig = s / sm
@@ -305,7 +305,7 @@ def _curve(s: float, df0: float, sm: float, fm: float, ss: float, fs: float) -> 
     return f, f / s
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def _relax(e: float, vt: float, vs: float, k: float, d: float, fos: float, dt: float) -> tuple[float, float]:
     den = vt * d + fos
     a = -vt * k / den
@@ -314,7 +314,7 @@ def _relax(e: float, vt: float, vs: float, k: float, d: float, fos: float, dt: f
     return k * e1 + d * (a * e1 + b), e1
 
 
-@numba.njit(cache=False)
+@numba.njit(cache=True)
 def forces(
     par: Arr, fz: Arr, vx: Arr, vy: Arr, omega: Arr, rd: Arr, mu: Arr, xe: Arr, ye: Arr, dt: float
 ) -> tuple[Arr, Arr, Arr, Arr, Arr, Arr, Arr]:

@@ -78,8 +78,9 @@ def test_soil_slips_and_sinks_unlike_rigid(soil_and_rigid: tuple[VehicleSim, np.
     _, soil, rigid = soil_and_rigid
     slip_soil = wheels(soil[-200:], "slip_long").mean()
     slip_rigid = wheels(rigid[-200:], "slip_long").mean()
-    assert 0.08 < slip_soil < 0.35, slip_soil
+    assert 0.04 < slip_soil < 0.35, slip_soil
     assert abs(slip_rigid) < 0.02
+    assert slip_soil > 4 * abs(slip_rigid)
     assert wheels(soil[-100:], "sinkage").mean() > 0.02
     assert np.all(wheels(rigid, "sinkage") == 0)
     # The same command from rest evolves differently: soil is slower and rides lower.
@@ -97,12 +98,14 @@ def test_soil_ruts_persist(soil_and_rigid: tuple[VehicleSim, np.ndarray, np.ndar
 
 
 def test_bumpy_normal_forces_vary_and_vehicle_stays_upright() -> None:
-    command = (0.2, 0.5, 0.0)
-    bumpy = drive(make("bumpy", seed=3), command, 6.0)
-    flat = drive(make("flat"), command, 6.0)
-    # Step-to-step change of the normal forces: bumps excite them, a smooth turn on flat ground does not.
-    spread = lambda rows: np.diff(wheels(rows[200:], "normal_force"), axis=0).std(axis=0).mean()  # noqa: E731
+    command = (0.0, 0.3, 0.0)
+    bumpy = drive(make("bumpy", seed=3), command, 8.0)
+    flat = drive(make("flat"), command, 8.0)
+    # Driving straight at a gentle throttle, the flat ground's loads change only with the slow
+    # acceleration; the bumps (8-60 m waves) move them and the chassis up and down.
+    spread = lambda rows: wheels(rows[-300:], "normal_force").std(axis=0).mean()  # noqa: E731
     assert spread(bumpy) > 2.0 * spread(flat)
+    assert np.ptp(col(bumpy, "chassis.pos.z")) > 10 * np.ptp(col(flat, "chassis.pos.z"))
     assert np.abs(col(bumpy, "chassis.roll")).max() < 0.3
     assert np.all(col(bumpy, "terrain.patch_id") == 3)
 
