@@ -130,6 +130,14 @@ profiles:
     transfer: {references_per_regime: 2}
     refine: {episodes_per_regime: 2, epochs: 1, learner: {iterations: 2}}
     search: {history: [8, 4], n_trials: 4}
+  no_pedal_mix:
+    # The default without the both-pedals maneuvers (the data the trust loop's `abstractor probe` must find
+    # the throttle-with-braking hole in).
+    collection:
+      excitation:
+        params:
+          family_weights: {multi_steer: 0.30, sustained_turn: 0.20, sine_steer: 0.15, chirp: 0.15, doublet: 0.10,
+                           steer_while_braking: 0.10}
   paper_rules:
     # The paper's rules at the default sizes: an episode ends at 1 m position error (the paper's text;
     # the authors' code and the default profile: 20 m). The reward is the paper's in every profile.

@@ -3,7 +3,10 @@
 An episode is one maneuver family in one speed band. It starts from rest with a straight launch
 (throttle ramped up), then runs the family's steering pattern, and may end with a braking stop. The
 throttle and braking share one signed pedal value (positive throttle, negative braking), so they are
-never pressed together; the pedal and the steering are rate limited, then clipped to the signal bounds.
+pressed together only in `pedal_mix`, which adds a braking level on top: a policy commands both
+independently, and an NRD that never saw both pressed drove a braked, throttled HMMWV 31 m where
+MuJoCo moved 2 m (issue 19's probe). The pedals and the steering are rate limited, then clipped to the
+signal bounds.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ FAMILY_WEIGHTS = {
     "chirp": 0.15,
     "doublet": 0.10,
     "steer_while_braking": 0.10,
+    "pedal_mix": 0.10,
 }
 BAND_WEIGHTS = {"low": 0.25, "medium": 0.25, "fast": 0.25, "mixed": 0.25}
 
@@ -129,8 +133,9 @@ class Draw:
     throttle_scale: float
 
 
-# A family returns the steering and the pedal targets (pedal > 0 throttle, < 0 braking), each (n_steps,).
-Family = Callable[[np.random.Generator, Draw], tuple[np.ndarray, np.ndarray]]
+# A family returns the steering and the pedal targets (pedal > 0 throttle, < 0 braking), each (n_steps,),
+# and optionally a braking level pressed on top of the pedal's throttle.
+Family = Callable[[np.random.Generator, Draw], tuple[np.ndarray, ...]]
 
 
 def _segments(d: Draw) -> np.ndarray:
@@ -200,6 +205,18 @@ def steer_while_braking(rng: np.random.Generator, d: Draw) -> tuple[np.ndarray, 
     return steer, pedal
 
 
+def pedal_mix(rng: np.random.Generator, d: Draw) -> tuple[np.ndarray, ...]:
+    """Both pedals at once: per segment a steering level in [-amplitude, amplitude], the band's
+    throttle and, two segments in three, a braking level in [0, 1] pressed with it (the vehicle then
+    slows, holds or creeps, depending on which wins)."""
+    seg = _segments(d)
+    n = _n_segments(seg)
+    steer = rng.uniform(-d.steering, d.steering, size=n)
+    brake = np.where(rng.random(n) < 2 / 3, rng.uniform(0.0, 1.0, n), 0.0)
+    index = np.maximum(seg, 0)
+    return np.where(seg < 0, 0.0, steer[index]), _cruise(rng, d), np.where(seg < 0, 0.0, brake[index])
+
+
 FAMILIES: dict[str, Family] = {
     "multi_steer": multi_steer,
     "sustained_turn": sustained_turn,
@@ -207,6 +224,7 @@ FAMILIES: dict[str, Family] = {
     "chirp": chirp,
     "doublet": doublet,
     "steer_while_braking": steer_while_braking,
+    "pedal_mix": pedal_mix,
 }
 
 
@@ -217,7 +235,8 @@ def _pick(rng: np.random.Generator, weights: dict[str, float], names: tuple[str,
 
 @reg.excitations.register("vehicle_maneuvers", params=VehicleManeuversParams)
 class VehicleManeuvers(Excitation):
-    """Seeded driver maneuvers (multi-steer, turns, sines, chirps, doublets, braking) over speed bands.
+    """Seeded driver maneuvers (multi-steer, turns, sines, chirps, doublets, braking, both pedals) over
+    speed bands.
 
     Steering, throttle and braking are looked up by the names in the params; any other command
     signal of the catalog is held at 0 (clipped to its bounds).
@@ -252,15 +271,18 @@ class VehicleManeuvers(Excitation):
             segment_s=rng.uniform(*band.segment_s),
             throttle_scale=p.throttle_scale,
         )
-        steer, pedal = FAMILIES[family](rng, d)
+        steer, pedal, *extra = FAMILIES[family](rng, d)
+        overlay = extra[0] if extra else np.zeros(n_steps)
         launching = d.t < 0  # straight, throttle ramped linearly from rest to the cruise level
         pedal = np.where(launching, d.throttle * (1.0 + d.t / launch_s), pedal)
-        if family != "steer_while_braking" and rng.random() < p.stop_probability:
+        if family not in ("steer_while_braking", "pedal_mix") and rng.random() < p.stop_probability:
             stopping = d.t >= d.t[-1] - rng.uniform(2.0, 4.0)
             steer = np.where(stopping & ~launching, 0.0, steer)
             pedal = np.where(stopping & ~launching, -rng.uniform(0.3, 0.9), pedal)
 
         steer = rate_limit(steer, p.steering_rate * sample_dt)
         pedal = rate_limit(pedal, p.pedal_rate * sample_dt)
-        columns = {p.steering: steer, p.throttle: np.maximum(pedal, 0.0), p.braking: np.maximum(-pedal, 0.0)}
+        overlay = rate_limit(overlay, p.pedal_rate * sample_dt)
+        braking = np.minimum(np.maximum(-pedal, 0.0) + overlay, 1.0)
+        columns = {p.steering: steer, p.throttle: np.maximum(pedal, 0.0), p.braking: braking}
         return Maneuver(command_matrix(commands, columns, n_steps), family)

@@ -46,8 +46,9 @@ def test_families_follow_their_weights() -> None:
     counts = {name: 0 for name in FAMILY_WEIGHTS}
     for maneuver in draws(400):
         counts[maneuver.family] += 1
+    total = sum(FAMILY_WEIGHTS.values())
     for name, weight in FAMILY_WEIGHTS.items():
-        assert abs(counts[name] / 400 - weight) < 0.07, counts
+        assert abs(counts[name] / 400 - weight / total) < 0.07, counts
 
 
 def test_only_weighted_families_are_drawn() -> None:
@@ -64,13 +65,29 @@ def test_steering_slew_rate_is_bounded(rate: float) -> None:
         assert np.abs(np.diff(steering)).max() <= rate * sample_dt + 1e-12, maneuver.family
 
 
-def test_throttle_and_braking_are_never_pressed_together() -> None:
-    braked = 0
+def test_throttle_and_braking_are_pressed_together_only_in_pedal_mix() -> None:
+    braked, mixed = 0, []
     for maneuver in draws(200):
         throttle, braking = maneuver.commands[:, 1], maneuver.commands[:, 2]
-        assert not ((throttle > 0.1) & (braking > 0.1)).any(), maneuver.family
+        both = (throttle > 0.1) & (braking > 0.1)
+        if maneuver.family == "pedal_mix":
+            mixed.append(both.mean())
+        else:
+            assert not both.any(), maneuver.family
         braked += int(braking.max() > 0.1)
     assert braked > 50, "braking phases should be common"
+    # Two segments in three carry a braking level on top of the throttle.
+    assert len(mixed) > 5 and np.mean(mixed) > 0.2, mixed
+
+
+def test_the_spec_keeps_a_profile_without_pedal_mix() -> None:
+    from abstractor.spec import load_spec
+    from tests.conftest import ROOT
+
+    spec = load_spec(ROOT / "specs" / "hmmwv.yaml", "no_pedal_mix")
+    assert spec.collection is not None
+    weights = spec.collection.excitation.params["family_weights"]
+    assert "pedal_mix" not in weights and set(weights) == set(FAMILY_WEIGHTS) - {"pedal_mix"}
 
 
 def test_episodes_start_from_rest() -> None:
