@@ -10,6 +10,13 @@ closed forms named beside them; the real vehicle's figures are printed for compa
 - static: tyre deflection under the static corner load against Fz/Cz (TMeasy Cz of Chrono's two HMMWV
   sets); static soil sinkage against Bekker's pressure-sinkage law integrated over the footprint of a
   rigid wheel at rest (`static_sinkage`).
+- tyre_rig: one tyre of the backend's contact (`plugins.vehicle.tyres`, relaxation settled) held at
+  the deflection of pn and of 2pn on flat ground at 10 m/s, swept over longitudinal and lateral slip:
+  the initial slopes, the maxima and the slips of the maxima against the TMeasy set's values.
+- drawbar: one rigid wheel of the HMMWV's size under 6.5 kN rolling at 2 m/s over fresh SCM soil (the
+  backend's soil model, `SoilGrid.wheel`, vertical equilibrium by a 120 kg hub) at slips 0.05-0.5:
+  drawbar pull against Bekker-Wong-Janosi: thrust (b·L·c + W·tan φ)(1 − K/(i·L)(1 − e^(−i·L/K))),
+  compaction resistance b·k·z0^(n+1)/(n+1), L = √(D·z0), z0 Bekker's rolling sinkage.
 - turn: lateral load transfer in a steady turn against m·a_y·h/track (and each axle's share).
 - braking: the front axle's load gain under full braking against m·a_x·h/wheelbase.
 - split_mu: one front tyre on a frictionless patch (its TMeasy friction scaled to 0; a lifted wheel
@@ -36,6 +43,7 @@ import numpy as np
 from plugins.vehicle.backend import CATALOG, TYRE, TerrainParams, VehicleParams, VehicleSim
 from plugins.vehicle.driveline import RAD_S_PER_RPM, Driveline, converter
 from plugins.vehicle.hmmwv import HMMWV, engine_torque
+from plugins.vehicle.tyres import TyreContact, flat_ground
 
 DT = 0.02
 CORNERS = ("fl", "fr", "rl", "rr")
@@ -127,6 +135,78 @@ def static() -> list[Row]:
         out.append({"test": "static", "quantity": f"soil sinkage, {c} wheel at {load:.0f} N (m)", "measured": sinkage,
                     "target": target, "tolerance": "10 %", "pass": abs(sinkage - target) <= 0.1 * target})  # fmt: skip
     return out
+
+
+def rig_curve(load: float, axis: str, slips: np.ndarray, speed: float = 10.0) -> np.ndarray:
+    """Steady force (N) of one tyre at `load` along `axis` ("x" or "y") at each of `slips` (TMeasy's
+    slip definitions), four slips at a time on the four wheels of a `TyreContact`."""
+    out = []
+    for start in range(0, len(slips), 4):
+        batch = np.resize(slips[start : start + 4], 4)
+        tyres = TyreContact(flat_ground(), TYRE, 0.002)
+        deflection = load / TYRE.cz
+        radius = TYRE.r0 - deflection / 3
+        centres = np.tile([0.0, 0.0, TYRE.r0 - deflection], (4, 1))
+        axes = np.tile([0.0, 1.0, 0.0], (4, 1))
+        velocity = np.tile([speed, 0.0, 0.0], (4, 1))
+        if axis == "x":  # (r·Ω − v) / (r·|Ω| + v_N) = s
+            spin = (speed + batch * TYRE.v_n) / (radius * (1.0 - batch))
+        else:  # free rolling, sideways speed: −v_y / (r·|Ω| + v_N) = s
+            spin = np.full(4, speed / radius)
+            velocity[:, 1] = -batch * (speed + TYRE.v_n)
+        for _ in range(500):  # 1 s: the tread deflections settle
+            force, _, _, _ = tyres.step(centres, axes, velocity, spin[:, None] * axes, spin, np.ones(4))
+        out.append(force[: min(4, len(slips) - start), 0 if axis == "x" else 1])
+    return np.concatenate(out)
+
+
+def tyre_rig() -> list[Row]:
+    rows: list[Row] = []
+    for load, tag in ((TYRE.pn, "pn"), (2 * TYRE.pn, "p2n")):
+        for axis in ("x", "y"):
+            slope, peak, where = (
+                getattr(TYRE, f"{name}_{tag}") for name in (f"df{axis}0", f"f{axis}m", f"s{axis}m")
+            )
+            small = rig_curve(load, axis, np.array([1e-4]))[0] / 1e-4
+            slips = np.arange(0.002, 2.5 * where, 0.002)
+            curve = rig_curve(load, axis, slips)
+            measured = [small, float(curve.max()), float(slips[curve.argmax()])]
+            target = [slope, peak, where]
+            rows.append({"test": "tyre_rig", "quantity": f"F{axis} at Fz = {tag} ({load:.0f} N): initial slope (N), "
+                         "maximum (N), slip of the maximum", "measured": measured, "target": target,
+                         "tolerance": "10 %", "pass": all(abs(m - t) <= 0.1 * t for m, t in zip(measured, target, strict=True))})  # fmt: skip
+    return rows
+
+
+def drawbar(load: float = 6500.0, speed: float = 2.0) -> list[Row]:
+    from plugins.vehicle.soil import SoilGrid, SoilParams
+
+    p, spec, dt, hub = SoilParams(), HMMWV(), 0.002, 120.0
+    radius, width = spec.tire_radius, spec.tire_width
+    k, n = p.k_c / width + p.k_phi, p.n
+    z0 = (3 * load / ((3 - n) * (p.k_c + width * p.k_phi) * math.sqrt(2 * radius))) ** (2 / (2 * n + 1))
+    length = math.sqrt(2 * radius * z0)
+    resistance = width * k * z0 ** (n + 1) / (n + 1)
+    rows: list[Row] = []
+    for slip in (0.05, 0.1, 0.2, 0.3, 0.5):
+        grid, height, climb, x = SoilGrid(p), radius - 0.03, 0.0, 0.0
+        spin = speed / (radius * (1 - slip))
+        pulls = []
+        for step in range(1500):
+            contact = grid.wheel(np.array([x, 0.0, height]), np.array([0.0, 1.0, 0.0]), np.array([speed, 0.0, climb]),
+                                 np.array([0.0, spin, 0.0]), radius, width)  # fmt: skip
+            climb = 0.995 * (climb + dt * (contact.force[2] - load) / hub)  # light damping settles the hub
+            height, x = height + dt * climb, x + dt * speed
+            if step >= 1000:
+                pulls.append(contact.force[0])
+        thrust = (width * length * p.cohesion + load * math.tan(math.radians(p.friction_angle_deg))) * (
+            1 - p.janosi_k / (slip * length) * (1 - math.exp(-slip * length / p.janosi_k))
+        )
+        target, pull = thrust - resistance, float(np.mean(pulls))
+        rows.append({"test": "drawbar", "quantity": f"drawbar pull at slip {slip:g} (N), sinkage {radius - height:.3f} "
+                     f"m (Bekker's rolling z0 {z0:.3f})", "measured": pull, "target": target, "tolerance": "15 %",
+                     "pass": abs(pull - target) <= 0.15 * abs(target)})  # fmt: skip
+    return rows
 
 
 def turn() -> list[Row]:
@@ -274,7 +354,7 @@ def bumpy(episodes: int = 6) -> list[Row]:
 
 
 TESTS: dict[str, Callable[[], list[Row]]] = {
-    "static": static, "turn": turn, "braking": braking, "split_mu": split_mu, "top_speed": top_speed,
+    "static": static, "tyre_rig": tyre_rig, "drawbar": drawbar, "turn": turn, "braking": braking, "split_mu": split_mu, "top_speed": top_speed,
     "understeer": understeer, "bumpy": bumpy,
 }  # fmt: skip
 

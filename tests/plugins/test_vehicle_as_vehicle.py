@@ -1,5 +1,5 @@
-"""The HMMWV as a vehicle (`scripts/vehicle_tests.py`): the static, cornering and braking checks pass
-within their tolerances (the longer runs, top speed and the bumpy episodes, are the script's)."""
+"""The HMMWV as a vehicle (`scripts/vehicle_tests.py`): the static, tyre-rig, cornering and braking checks
+pass within their tolerances (the longer runs, top speed and the bumpy episodes, are the script's)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ def script() -> ModuleType:
     return module
 
 
-@pytest.mark.parametrize("name", ["static", "turn", "braking"])
+@pytest.mark.parametrize("name", ["static", "tyre_rig", "turn", "braking"])
 def test_the_vehicle_meets_its_targets(name: str) -> None:
     rows = script().TESTS[name]()
     checked = [row for row in rows if row["pass"] is not None]
