@@ -92,6 +92,30 @@ def missing_names(param: str, names: Iterable[str], given: Iterable[str], what: 
     return [(param, f"{what} '{name}' needs an entry") for name in names if name not in listed]
 
 
+def ordered_ranges(param: str, values: dict[str, list[float]], strict: bool) -> dict[str, list[float]]:
+    """`values` when each is [low, high] with low < high (`strict`) or low <= high; a pydantic validator's body.
+
+    Raises:
+        ValueError: one is not.
+    """
+    for name, bounds in values.items():
+        if len(bounds) != 2 or (bounds[0] >= bounds[1] if strict else bounds[0] > bounds[1]):
+            relation = "<" if strict else "<="
+            raise ValueError(f"{param} '{name}' must be [low, high] with low {relation} high, got {bounds}")
+    return values
+
+
+def two_pedals(values: list[str]) -> list[str]:
+    """`values` when it names two action channels (throttle, braking) or none; a pydantic validator's body.
+
+    Raises:
+        ValueError: it names one, or more than two.
+    """
+    if len(values) not in (0, 2):
+        raise ValueError(f"pedals names two action channels (throttle, braking) or none, got {values}")
+    return values
+
+
 def derived_problems(param: str, entry: str, layout: Layout, outputs: Sequence[str]) -> list[tuple[str, str]]:
     """(param, sentence) when derived entry `entry` is missing or lacks one of `outputs`."""
     if entry not in layout.derived:

@@ -14,7 +14,14 @@ import torch
 from pydantic import ConfigDict, Field, field_validator
 
 from abstractor.contracts.env import Layout
-from abstractor.contracts.task import TaskParams, derived_problems, missing_names, unknown_names
+from abstractor.contracts.task import (
+    TaskParams,
+    derived_problems,
+    missing_names,
+    ordered_ranges,
+    two_pedals,
+    unknown_names,
+)
 from abstractor.errors import UsageError
 
 POSE_OUTPUTS = ("x", "y", "yaw")
@@ -121,17 +128,12 @@ class TrajectoryTrackingParams(TaskParams):
     @field_validator("action_range")
     @classmethod
     def _ordered_ranges(cls, values: dict[str, list[float]]) -> dict[str, list[float]]:
-        for name, bounds in values.items():
-            if len(bounds) != 2 or bounds[0] > bounds[1]:
-                raise ValueError(f"action_range '{name}' must be [low, high] with low <= high, got {bounds}")
-        return values
+        return ordered_ranges("action_range", values, strict=False)
 
     @field_validator("pedals")
     @classmethod
     def _two_pedals(cls, values: list[str]) -> list[str]:
-        if len(values) not in (0, 2):
-            raise ValueError(f"pedals names two action channels (throttle, braking) or none, got {values}")
-        return values
+        return two_pedals(values)
 
 
 def observation_size(p: TrajectoryTrackingParams, n_state: int, n_action: int) -> int:
