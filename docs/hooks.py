@@ -287,6 +287,7 @@ def errors_page() -> str:
 
 API_MODULES = (
     "abstractor.contracts.backend",
+    "abstractor.contracts.mujoco_sim",
     "abstractor.contracts.excitation",
     "abstractor.contracts.derived",
     "abstractor.contracts.kinematics",

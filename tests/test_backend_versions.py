@@ -4,7 +4,8 @@ A backend's source is its module and every module of its own top-level package (
 built-ins, ``abstractor_reacher`` for the example) that it imports, transitively, found by reading
 the import statements: ``from pkg import name`` counts ``pkg/name.py`` when that module exists, else
 ``pkg/__init__.py``. Files are hashed, not imported, so the example's backend is checked without
-installing it. Changing any of them (comments included) changes the collection key only through a
+installing it. The core's MuJoCo simulator skeleton (`abstractor.contracts.mujoco_sim`) simulates too:
+a backend that imports it has it in its hash. Changing any of them (comments included) changes the collection key only through a
 bumped `version`; this table makes the bump impossible to forget.
 """
 
@@ -22,23 +23,26 @@ PINNED = {
     # plugin name: (backend module, version, sha256 of its source files)
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
-        "4",
-        "2dd306065e2aab916256d1de378248c5ab7de4dd55b739a797ae05a9f5337e85",
+        "5",
+        "62ffd3a11af6e2ee502803a5badb7cb1bd70f578c56f5ab9f723ecf78ea08349",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",
-        "3",
-        "f622fc747bb33274ae81492ccc9b21b6d1b8a853070888c1475517d25006a85e",
+        "4",
+        "85c5f311fd0c831318f8aae6b44885f27c14881c3d4fbdf647d1c461d3890f34",
     ),
     "reacher.mujoco": (
         "examples/reacher/abstractor_reacher/backend.py",
-        "2",
-        "00d62125b2ac998dfcd23b50d0a8420c1bf7d750bae384c7de4b075a978c7d35",
+        "3",
+        "2c8534522cfe368597bf5cacd091399ee11dc99a415e0763899f049c58929d8f",
     ),
 }
 """Update a row together with the backend's `version` whenever its source changes."""
 
 SHIPPED = (ROOT / "plugins", ROOT / "examples")
+CORE_PHYSICS = ("abstractor.contracts.mujoco_sim",)
+"""Core modules that simulate (the MuJoCo simulator skeleton's settle, step and status checks): a backend
+that imports one has its source in the backend's hash too."""
 
 
 def _package(module: Path) -> Path:
@@ -85,7 +89,20 @@ def source_files(module: Path) -> list[Path]:
         for target in _imports(todo.pop(), root) - seen:
             seen.add(target)
             todo.append(target)
+    core = {ROOT.joinpath(*name.split(".")).with_suffix(".py") for name in CORE_PHYSICS}
+    seen |= {path for path in core for source in list(seen) if _names(source, path)}
     return sorted(seen)
+
+
+def _names(source: Path, core: Path) -> bool:
+    """Whether the import statements of `source` load names from core module `core`."""
+    dotted = ".".join(core.relative_to(ROOT).with_suffix("").parts)
+    for node in ast.walk(ast.parse(source.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom) and node.module == dotted:
+            return True
+        if isinstance(node, ast.Import) and any(alias.name == dotted for alias in node.names):
+            return True
+    return False
 
 
 def source_hash(module: Path) -> str:
@@ -163,6 +180,7 @@ def test_source_changes_come_with_a_version_bump(name: str) -> None:
 def test_source_files_follow_the_imports() -> None:
     files = [p.relative_to(ROOT).as_posix() for p in source_files(ROOT / "plugins/vehicle/backend.py")]
     assert files == [
+        "abstractor/contracts/mujoco_sim.py",
         "plugins/vehicle/backend.py",
         "plugins/vehicle/driveline.py",
         "plugins/vehicle/hmmwv.py",
@@ -174,4 +192,8 @@ def test_source_files_follow_the_imports() -> None:
         "plugins/vehicle/tyres.py",
     ]
     reacher = source_files(ROOT / "examples/reacher/abstractor_reacher/backend.py")
-    assert [p.name for p in reacher] == ["backend.py", "model.py"]
+    assert [p.relative_to(ROOT).as_posix() for p in reacher] == [
+        "abstractor/contracts/mujoco_sim.py",
+        "examples/reacher/abstractor_reacher/backend.py",
+        "examples/reacher/abstractor_reacher/model.py",
+    ]

@@ -125,6 +125,7 @@ API_MODULES = [
     *(f"abstractor.contracts.{kind}" for kind in ("backend", "excitation", "derived", "model", "task", "shield",
                                                    "learner")),
     "abstractor.contracts.env",
+    "abstractor.contracts.mujoco_sim",
     "abstractor.contracts.goal_reach",
     "abstractor.contracts.kinematics",
     "abstractor.contracts.kit",

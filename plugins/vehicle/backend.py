@@ -9,8 +9,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from abstractor.contracts.backend import Backend, SignalCatalog, Simulation, StepInfo
-from abstractor.contracts.mujoco_sim import BadStateWatch, mujoco_fingerprint
-from abstractor.registry import backends, import_module
+from abstractor.contracts.mujoco_sim import MujocoSimulation, euler_zyx, mujoco_fingerprint
+from abstractor.registry import backends
 from plugins.vehicle import mjcf
 from plugins.vehicle.driveline import Driveline
 from plugins.vehicle.hmmwv import HMMWV
@@ -56,7 +56,7 @@ class VehicleBackend(Backend):
     """HMMWV-class 4WD vehicle in MuJoCo on flat, bumpy or SCM deformable-soil terrain."""
 
     regime_params = TerrainParams
-    version = "4"
+    version = "5"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG
@@ -96,41 +96,48 @@ def vehicle_xml(params: VehicleParams, terrain: TerrainParams) -> str:
     return mjcf.vehicle_xml(spec, ground, params.physics_dt, hfield, Driveline())
 
 
-class VehicleSim(Simulation):
+class VehicleSim(MujocoSimulation):
     """One vehicle on one terrain. `step` holds the driver command for `sample_dt`.
 
     Tyre forces come from TMeasy on rigid ground (`plugins.vehicle.tyres`) and from the SCM soil
     (`plugins.vehicle.soil`) on deformable ground; MuJoCo collides only the hull with the ground. The
     drive torques come from the shafts driveline (`plugins.vehicle.driveline`), whose shafts after
-    the torque converter are MuJoCo joints geared to the wheels.
+    the torque converter are MuJoCo joints geared to the wheels. The settle, step, status checks and
+    rendering are `MujocoSimulation`'s; a roll above 1.0 rad or a pitch above 0.8 rad is a rollover,
+    and leaving a bumpy patch's margin ends the episode.
     """
 
+    forward_after_step = False
+    """Version 4 reads the kinematics `mj_step2` leaves (those of the last physics step's start)."""
+    tilt_limits = (1.0, 0.8)
+
     def __init__(self, params: VehicleParams, terrain: TerrainParams, seed: int, sample_dt: float) -> None:
-        self.mj: Any = import_module("mujoco", "mujoco")
-        substeps = sample_dt / params.physics_dt
-        if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
-            raise ValueError(
-                f"sample_dt {sample_dt} must be a whole multiple of physics_dt {params.physics_dt}"
-            )
-        self.substeps = round(substeps)
-        self.sample_dt = sample_dt
         self.params, self.terrain, self.seed = params, terrain, seed
         self.spec = HMMWV()
         self.soil_params = SOILS[terrain.soil] if terrain.terrain == "soft_soil" else None
         self.patch_id = -1
-        self.model = self.mj.MjModel.from_xml_string(vehicle_xml(params, terrain))
         ground = flat_ground()
+        heights: np.ndarray | None = None
         if terrain.terrain == "bumpy":
             self.patch_id = terrain.patch if terrain.patch is not None else seed % terrain.patches
             heights = bumpy_patch(self.patch_id, terrain.bump_amplitude)
-            normalized = (heights + terrain.bump_amplitude) / (2 * terrain.bump_amplitude)
-            self.model.hfield_data[:] = np.clip(normalized, 0, 1).ravel()
             ground = HeightField(
                 np.clip(heights, -terrain.bump_amplitude, terrain.bump_amplitude), PATCH_SIZE
             )
-        self.data = self.mj.MjData(self.model)
-        self.watch = BadStateWatch(self.mj, self.data)
+
+        def set_heights(model: Any) -> None:
+            if heights is not None:
+                normalized = (heights + terrain.bump_amplitude) / (2 * terrain.bump_amplitude)
+                model.hfield_data[:] = np.clip(normalized, 0, 1).ravel()
+
+        xml = vehicle_xml(params, terrain)
+        super().__init__(xml, params.physics_dt, sample_dt, params.settle_s, edit=set_heights)
+        # Soil yields plastically: a slow ramp keeps the settling overshoot from digging a deeper rut.
+        self.ramp_fraction = 0.8 if self.soil_params is not None else 0.3
         self._ids()
+        self.tilt_body = self.chassis
+        self.hold = np.array([0.0, 0.0, 1.0])
+        self.command_low, self.command_high = np.array([-1.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0])
         self.driveline = Driveline(self.spec, dt=params.physics_dt)
         self.tyres = TyreContact(ground, TYRE, params.physics_dt)
         self.mu_scale = np.full(4, self.spec.tire_mu / TYRE.mu0)
@@ -138,14 +145,13 @@ class VehicleSim(Simulation):
         self.command = np.zeros(3)
         self.center_steer = 0.0
         self.wheel_torque = np.zeros(4)
-        self._clear_forces()
+        self._clear()
 
     def _ids(self) -> None:
         m, mj = self.model, self.mj
         name = mj.mj_name2id
         self.chassis = name(m, mj.mjtObj.mjOBJ_BODY, "chassis")
         self.wheels = [name(m, mj.mjtObj.mjOBJ_BODY, f"wheel_{c}") for c in CORNERS]
-        self.tires = [name(m, mj.mjtObj.mjOBJ_GEOM, f"tire_{c}") for c in CORNERS]
         self.spin_dofs = [m.jnt_dofadr[name(m, mj.mjtObj.mjOBJ_JOINT, f"spin_{c}")] for c in CORNERS]
         self.spin_qpos = [m.jnt_qposadr[name(m, mj.mjtObj.mjOBJ_JOINT, f"spin_{c}")] for c in CORNERS]
         self.mean_shaft = m.jnt_dofadr[name(m, mj.mjtObj.mjOBJ_JOINT, "shaft_mean")]
@@ -158,28 +164,17 @@ class VehicleSim(Simulation):
         self.drive_act = [name(m, mj.mjtObj.mjOBJ_ACTUATOR, f"drive_{c}") for c in CORNERS]
         self.steer_act = [name(m, mj.mjtObj.mjOBJ_ACTUATOR, f"steer_{c}") for c in ("fl", "fr")]
         self.k3 = np.array([c.k3 for c in self.spec.corners])
-        self.gravity = self.model.opt.gravity.copy()
 
-    def reset(self) -> None:
-        """Rest on the terrain: gravity ramped in over 30 % of `settle_s` (80 % on soil), brakes on, then held."""
-        mj = self.mj
-        mj.mj_resetData(self.model, self.data)
-        self.watch.arm()
+    def _rest(self) -> None:
+        """Driveline, tyres and soil at rest; brakes on while gravity is ramped in over 30 % of `settle_s`
+        (80 % on soil)."""
         self.driveline.reset()
         self._gear_inertia()
         self.tyres.reset()
         self.soil = SoilGrid(self.soil_params) if self.soil_params is not None else None
         self.center_steer = 0.0
-        steps = round(self.params.settle_s / self.params.physics_dt)
-        # Soil yields plastically: a slow ramp keeps the settling overshoot from digging a deeper rut.
-        ramp = max(1, round((0.8 if self.soil is not None else 0.3) * steps))
-        hold = np.array([0.0, 0.0, 1.0])
-        for k in range(steps):
-            if k == steps - self.substeps:
-                self._clear_forces()
-            self.model.opt.gravity[:] = self.gravity * min(1.0, (k + 1) / ramp)
-            self._substep(hold, powered=False)
-        self.model.opt.gravity[:] = self.gravity
+
+    def _settled(self) -> None:
         self.driveline.reset(self.data.qvel[self.spin_dofs])
         self._gear_inertia()
         self.command = np.zeros(3)
@@ -188,14 +183,6 @@ class VehicleSim(Simulation):
     def _gear_inertia(self) -> None:
         """The shafts turning at the mean wheel speed weigh with the engaged gear."""
         self.model.dof_armature[self.mean_shaft] = self.driveline.lumped_inertias()[2]
-
-    def step(self, command: np.ndarray) -> StepInfo:
-        command = np.asarray(command, dtype=np.float64)
-        self.command = np.clip(command, [-1.0, 0.0, 0.0], [1.0, 1.0, 1.0])
-        self._clear_forces()
-        for _ in range(self.substeps):
-            self._substep(self.command, powered=True)
-        return self._status()
 
     def _substep(self, command: np.ndarray, powered: bool) -> None:
         m, d, spec, dt = self.model, self.data, self.spec, self.params.physics_dt
@@ -247,34 +234,23 @@ class VehicleSim(Simulation):
         self.force_count += 1
         self.mj.mj_step2(m, d)
 
-    def _clear_forces(self) -> None:
+    def _clear(self) -> None:
         self.force_sum = np.zeros((4, 3))
         self.normal_sum = np.zeros(4)
         self.sinkage_max = np.zeros(4)
         self.force_count = 0
 
-    def _status(self) -> StepInfo:
-        d = self.data
-        bad = self.watch.check()  # MuJoCo resets a NaN or huge state itself: the state read is finite
-        if bad is not None:
-            return bad
-        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
-            return StepInfo(unstable=True, reason="non-finite state")
-        roll, pitch, _ = _euler(d.xquat[self.chassis])
-        if abs(roll) > 1.0 or abs(pitch) > 0.8:
-            return StepInfo(unstable=True, reason=f"rollover (roll {roll:.2f}, pitch {pitch:.2f} rad)")
-        if np.abs(d.qvel).max() > 1e3:
-            return StepInfo(unstable=True, reason="solver blow-up (|qvel| > 1e3)")
-        if self.patch_id >= 0 and np.abs(d.qpos[0:2]).max() > PATCH_SIZE / 2 - 10 * PATCH_RES:
+    def _end(self) -> StepInfo | None:
+        if self.patch_id >= 0 and np.abs(self.data.qpos[0:2]).max() > PATCH_SIZE / 2 - 10 * PATCH_RES:
             return StepInfo(terminated=True, reason="left the bumpy patch")
-        return StepInfo()
+        return None
 
     def read(self) -> np.ndarray:
         m, d, mj, spec = self.model, self.data, self.mj, self.spec
         velocity = np.zeros(6)
         # The chassis frame's origin (XBODY), as the pose signals; BODY would be the centre of mass.
         mj.mj_objectVelocity(m, d, mj.mjtObj.mjOBJ_XBODY, self.chassis, velocity, 1)
-        roll, pitch, yaw = _euler(d.xquat[self.chassis])
+        roll, pitch, yaw = euler_zyx(d.xquat[self.chassis])
         out = [*d.xpos[self.chassis], roll, pitch, yaw, *velocity[3:], *d.qvel[0:3], *velocity[:3]]
         forces = self._tyre_forces()
         for k, body in enumerate(self.wheels):
@@ -309,19 +285,3 @@ class VehicleSim(Simulation):
         """(normal force, world force, sinkage) per wheel, averaged over the last sample's physics steps."""
         n = max(self.force_count, 1)
         return [(self.normal_sum[k] / n, self.force_sum[k] / n, self.sinkage_max[k]) for k in range(4)]
-
-    def render(self, width: int = 640, height: int = 480) -> np.ndarray:
-        renderer = self.mj.Renderer(self.model, height, width)
-        renderer.update_scene(self.data, camera="chase")
-        frame = renderer.render()
-        renderer.close()
-        return np.asarray(frame)
-
-
-def _euler(quat: np.ndarray) -> tuple[float, float, float]:
-    """ZYX Euler angles (roll, pitch, yaw) of a MuJoCo quaternion (w, x, y, z)."""
-    w, x, y, z = quat
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return float(roll), float(pitch), float(yaw)

@@ -22,7 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from abstractor.contracts.backend import Backend, Signal, SignalCatalog, Simulation, StepInfo
-from abstractor.contracts.mujoco_sim import BadStateWatch, mujoco_fingerprint
+from abstractor.contracts.mujoco_sim import BadStateWatch, mujoco_fingerprint, state_status
 from abstractor.registry import NoParams, backends, import_module
 from abstractor_reacher.model import BASE_BODY, GEAR, JOINT1_LIMIT, JOINTS, TIP_BODY, reacher_xml
 
@@ -85,7 +85,7 @@ class ReacherBackend(Backend):
     """gymnasium's 2-link planar MuJoCo reacher (its own asset, target removed), torque-controlled."""
 
     regime_params = NoParams
-    version = "2"
+    version = "3"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG
@@ -148,15 +148,7 @@ class ReacherSim(Simulation):
         for _ in range(self.substeps):
             self.mj.mj_step(self.model, self.data)
         self.mj.mj_forward(self.model, self.data)
-        d = self.data
-        bad = self.watch.check()  # MuJoCo resets a NaN or huge state itself: the state read is finite
-        if bad is not None:
-            return bad
-        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
-            return StepInfo(unstable=True, reason="non-finite state")
-        if np.abs(d.qvel).max() > MAX_QVEL:
-            return StepInfo(unstable=True, reason=f"|qvel| > {MAX_QVEL:g} rad/s")
-        return StepInfo()
+        return state_status(self.watch, self.data, MAX_QVEL) or StepInfo()
 
     def tip_position(self) -> np.ndarray:
         """The fingertip in the base frame (m). Shape: (3,)."""
