@@ -2,10 +2,13 @@
 collecting with 2 processes over 1, measured in the same run.
 
     .venv/bin/python scripts/bench_backend.py specs/hmmwv.yaml [--seconds 5] [--episodes 8] [--soil-baseline]
+        [--numpy-baseline]
 
 The stepping loop alone is timed, after an untimed warm-up, in one process (the paper's measure).
 `--soil-baseline` times every regime again with the vehicle's soil footprint in plain numpy
 (`plugins.vehicle.soil.reference`) and prints the compiled footprint's speed-up per regime.
+`--numpy-baseline` times every regime again with the whole vehicle step in plain numpy (the
+substep, driveline, tyres and soil reference paths the tests check the compiled ones against).
 """
 
 from __future__ import annotations
@@ -13,10 +16,14 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from collections.abc import Callable
+from typing import TypeVar
 
 from abstractor.bench_env import backend_steps
 from abstractor.data.collect import collect
 from abstractor.spec import load_spec
+
+T = TypeVar("T")
 
 
 def steps_per_second(spec_path: str, seconds: float) -> list[tuple[str, float, float]]:
@@ -35,6 +42,23 @@ def collection_speedup(spec_path: str, episodes: int) -> tuple[float, float]:
     return times[0], times[1]
 
 
+def with_reference_paths(run: Callable[[], T]) -> T:
+    """`run()` with the vehicle's compiled paths (substep, driveline, tyres, soil) switched to plain numpy."""
+    from plugins.vehicle.backend import VehicleSim
+    from plugins.vehicle.driveline import Driveline
+    from plugins.vehicle.soil import SoilGrid
+    from plugins.vehicle.tyres import TyreContact
+
+    classes = (VehicleSim, Driveline, SoilGrid, TyreContact)
+    for cls in classes:
+        cls.compiled = False
+    try:
+        return run()
+    finally:
+        for cls in classes:
+            cls.compiled = True
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("spec")
@@ -42,6 +66,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=8, help="flat episodes per collection run")
     parser.add_argument(
         "--soil-baseline", action="store_true", help="also time the plain-numpy soil footprint"
+    )
+    parser.add_argument(
+        "--numpy-baseline", action="store_true", help="also time the vehicle's whole step in plain numpy"
     )
     args = parser.parse_args()
     print(f"{'regime':<10}{'steps/s':>12}{'real-time factor':>20}")
@@ -58,6 +85,11 @@ def main() -> None:
         ):
             print(f"{name:<10}{baseline:>20.0f}{rate / baseline:>17.2f}x")
         SoilGrid.compiled = True
+    if args.numpy_baseline:
+        baseline_rates = with_reference_paths(lambda: steps_per_second(args.spec, args.seconds))
+        print(f"{'regime':<10}{'numpy steps/s':>15}{'numpy real-time':>17}{'compiled / numpy':>18}")
+        for (name, rate, _), (_, baseline, rtf) in zip(rates, baseline_rates, strict=True):
+            print(f"{name:<10}{baseline:>15.0f}{rtf:>16.2f}x{rate / baseline:>17.2f}x")
     one, two = collection_speedup(args.spec, args.episodes)
     print(
         f"collection of the smoke profile (+{args.episodes} flat episodes): 1 process {one:.1f} s, "

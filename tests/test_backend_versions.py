@@ -23,8 +23,8 @@ PINNED = {
     # plugin name: (backend module, version, sha256 of its source files)
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
-        "5",
-        "62ffd3a11af6e2ee502803a5badb7cb1bd70f578c56f5ab9f723ecf78ea08349",
+        "6",
+        "931143b108fcc2bdbcf879e21c4bb9c163fc18120f49ec20a6b6b14b6c666ad1",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",
@@ -187,6 +187,7 @@ def test_source_files_follow_the_imports() -> None:
         "plugins/vehicle/mjcf.py",
         "plugins/vehicle/signals.py",
         "plugins/vehicle/soil.py",
+        "plugins/vehicle/substep.py",
         "plugins/vehicle/terrain.py",
         "plugins/vehicle/tmeasy.py",
         "plugins/vehicle/tyres.py",

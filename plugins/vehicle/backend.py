@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from abstractor.contracts.backend import Backend, SignalCatalog, Simulation, StepInfo
 from abstractor.contracts.mujoco_sim import MujocoSimulation, euler_zyx, mujoco_fingerprint
 from abstractor.registry import backends
-from plugins.vehicle import mjcf
+from plugins.vehicle import mjcf, substep
 from plugins.vehicle.driveline import Driveline
 from plugins.vehicle.hmmwv import HMMWV
 from plugins.vehicle.signals import CATALOG, CORNERS
@@ -56,7 +56,7 @@ class VehicleBackend(Backend):
     """HMMWV-class 4WD vehicle in MuJoCo on flat, bumpy or SCM deformable-soil terrain."""
 
     regime_params = TerrainParams
-    version = "5"
+    version = "6"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG
@@ -96,6 +96,21 @@ def vehicle_xml(params: VehicleParams, terrain: TerrainParams) -> str:
     return mjcf.vehicle_xml(spec, ground, params.physics_dt, hfield, Driveline())
 
 
+class _Views:
+    """The MuJoCo arrays the compiled step reads and writes, looked up once (they alias the model's and
+    the data's buffers, which never move)."""
+
+    def __init__(self, model: Any, data: Any) -> None:
+        for name in ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "xpos", "xmat", "xipos", "cvel",
+                     "subtree_com"):  # fmt: skip
+            setattr(self, name, getattr(data, name))
+        self.dof_frictionloss = model.dof_frictionloss
+        self.body_rootid = model.body_rootid
+
+    def __getattr__(self, name: str) -> Any:  # for mypy: the attributes set above
+        raise AttributeError(name)
+
+
 class VehicleSim(MujocoSimulation):
     """One vehicle on one terrain. `step` holds the driver command for `sample_dt`.
 
@@ -107,6 +122,8 @@ class VehicleSim(MujocoSimulation):
     and leaving a bumpy patch's margin ends the episode.
     """
 
+    compiled = True
+    """False: `_substep` runs `_substep_reference` (plain numpy; the tests' reference)."""
     forward_after_step = False
     """Version 4 reads the kinematics `mj_step2` leaves (those of the last physics step's start)."""
     tilt_limits = (1.0, 0.8)
@@ -140,6 +157,7 @@ class VehicleSim(MujocoSimulation):
         self.command_low, self.command_high = np.array([-1.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0])
         self.driveline = Driveline(self.spec, dt=params.physics_dt)
         self.tyres = TyreContact(ground, TYRE, params.physics_dt)
+        self.kernel_ground = np.array([params.physics_dt, ground.size, ground.step])
         self.mu_scale = np.full(4, self.spec.tire_mu / TYRE.mu0)
         self.soil: SoilGrid | None = None
         self.command = np.zeros(3)
@@ -164,6 +182,28 @@ class VehicleSim(MujocoSimulation):
         self.drive_act = [name(m, mj.mjtObj.mjOBJ_ACTUATOR, f"drive_{c}") for c in CORNERS]
         self.steer_act = [name(m, mj.mjtObj.mjOBJ_ACTUATOR, f"steer_{c}") for c in ("fl", "fr")]
         self.k3 = np.array([c.k3 for c in self.spec.corners])
+        # What the compiled step (`plugins.vehicle.substep`) reads.
+        self.kernel_wheels = np.asarray(self.wheels, dtype=np.int64)
+        self.kernel_index = np.asarray(
+            [
+                *self.spin_dofs,
+                *self.drive_act,
+                *self.steer_act,
+                *self.susp_dofs,
+                *self.susp_qpos,
+                self.chassis,
+            ],
+            dtype=np.int64,
+        )
+        spec = self.spec
+        self.kernel_constants = np.array([
+            spec.max_brake_torque, spec.max_steer, spec.steer_rate, spec.wheelbase, spec.track,
+            0.5 * spec.air_density * spec.drag_area, self.params.physics_dt,
+        ])  # fmt: skip
+        self.kinematics = np.zeros((4, 4, 3))  # centres, axes, linear and angular velocities
+        self.omega = np.zeros(4)
+        self.steer = np.zeros(1)
+        self.views = _Views(m, self.data)
 
     def _rest(self) -> None:
         """Driveline, tyres and soil at rest; brakes on while gravity is ramped in over 30 % of `settle_s`
@@ -185,6 +225,51 @@ class VehicleSim(MujocoSimulation):
         self.model.dof_armature[self.mean_shaft] = self.driveline.lumped_inertias()[2]
 
     def _substep(self, command: np.ndarray, powered: bool) -> None:
+        if not self.compiled:
+            self._substep_reference(command, powered)
+            return
+        m, d, line, tyres, v = self.model, self.data, self.driveline, self.tyres, self.views
+        self.steer[0] = self.center_steer
+        shifted = substep.controls(
+            command, powered, self.steer, line.state, line.tables, line.lengths, line.constants, v.qpos,
+            v.qvel, v.ctrl, v.qfrc_applied, v.xfrc_applied, v.dof_frictionloss, self.kernel_index,
+            self.kernel_constants, self.susp_ref, self.k3, self.omega, self.wheel_torque,
+        )  # fmt: skip
+        self.center_steer = float(self.steer[0])
+        if shifted:
+            self._gear_inertia()
+        self.mj.mj_step1(m, d)
+        substep.after_step1(
+            v.xpos, v.xmat, v.xipos, v.cvel, v.subtree_com, v.body_rootid, self.kernel_wheels,
+            self.kinematics, self.soil is None, self.omega, self.mu_scale, tyres.table, tyres.xe, tyres.ye,
+            tyres.deflection, tyres.slip, self.kernel_ground, tyres.ground.heights, v.xfrc_applied,
+            self.force_sum, self.normal_sum,
+        )  # fmt: skip
+        if self.soil is not None and self.soil.compiled:
+            spec = self.spec
+            self.soil.wheels(self.kinematics, spec.tire_radius, spec.tire_width, self.kernel_wheels,
+                             v.xfrc_applied, self.force_sum, self.normal_sum, self.sinkage_max)  # fmt: skip
+        elif self.soil is not None:
+            self._soil_forces(*self.kinematics)
+        self.force_count += 1
+        self.mj.mj_step2(m, d)
+
+    def _soil_forces(
+        self, centres: np.ndarray, axes: np.ndarray, linvel: np.ndarray, angvel: np.ndarray
+    ) -> None:
+        assert self.soil is not None
+        d, spec = self.data, self.spec
+        for k, body in enumerate(self.wheels):
+            contact = self.soil.wheel(centres[k].copy(), axes[k].copy(), linvel[k].copy(),
+                                      angvel[k].copy(), spec.tire_radius, spec.tire_width)  # fmt: skip
+            d.xfrc_applied[body, 0:3] = contact.force
+            d.xfrc_applied[body, 3:6] = contact.torque
+            self.force_sum[k] += contact.force
+            self.normal_sum[k] += contact.normal_force
+            self.sinkage_max[k] = max(self.sinkage_max[k], contact.sinkage)
+
+    def _substep_reference(self, command: np.ndarray, powered: bool) -> None:
+        """`_substep` in plain numpy, MuJoCo's `mj_objectVelocity` and Python loops."""
         m, d, spec, dt = self.model, self.data, self.spec, self.params.physics_dt
         steering, throttle, braking = command
         omega = d.qvel[self.spin_dofs]
@@ -223,14 +308,7 @@ class VehicleSim(MujocoSimulation):
                 self.normal_sum[k] += normal[k]
                 self.sinkage_max[k] = 0.0
         else:
-            for k, body in enumerate(self.wheels):
-                contact = self.soil.wheel(centres[k].copy(), axes[k].copy(), linvel[k].copy(),
-                                          angvel[k].copy(), spec.tire_radius, spec.tire_width)  # fmt: skip
-                d.xfrc_applied[body, 0:3] = contact.force
-                d.xfrc_applied[body, 3:6] = contact.torque
-                self.force_sum[k] += contact.force
-                self.normal_sum[k] += contact.normal_force
-                self.sinkage_max[k] = max(self.sinkage_max[k], contact.sinkage)
+            self._soil_forces(centres, axes, linvel, angvel)
         self.force_count += 1
         self.mj.mj_step2(m, d)
 
@@ -251,37 +329,53 @@ class VehicleSim(MujocoSimulation):
         # The chassis frame's origin (XBODY), as the pose signals; BODY would be the centre of mass.
         mj.mj_objectVelocity(m, d, mj.mjtObj.mjOBJ_XBODY, self.chassis, velocity, 1)
         roll, pitch, yaw = euler_zyx(d.xquat[self.chassis])
-        out = [*d.xpos[self.chassis], roll, pitch, yaw, *velocity[3:], *d.qvel[0:3], *velocity[:3]]
-        forces = self._tyre_forces()
+        head = [*d.xpos[self.chassis], roll, pitch, yaw, *velocity[3:], *d.qvel[0:3], *velocity[:3]]
+        # Per wheel, averaged over the last sample's physics steps.
+        n = max(self.force_count, 1)
+        normal, world_force = self.normal_sum / n, self.force_sum / n
+        frames = self._ground_frames()
+        forward, left, v = frames[:, 0], frames[:, 1], frames[:, 2]
+        vx, vy = (v * forward).sum(axis=1), (v * left).sum(axis=1)
+        omega = d.qvel[self.spin_dofs]
+        radius = spec.tire_radius if self.soil is not None else TYRE.r0 - self.tyres.deflection / 3.0
+        roll_speed = omega * radius
+        slip = (roll_speed - vx) / np.maximum(np.maximum(np.abs(vx), np.abs(roll_speed)), 0.5)
+        wheels = np.stack(
+            [
+                normal,
+                omega,
+                slip,
+                np.arctan2(vy, np.abs(vx) + 1e-3),
+                self.sinkage_max,
+                (world_force * forward).sum(axis=1),
+                (world_force * left).sum(axis=1),
+                self.wheel_torque,
+                d.qpos[self.susp_qpos],
+            ],
+            axis=1,
+        )
+        tail = [*d.qpos[self.steer_qpos], self.driveline.engine_speed, self.driveline.gear, self.patch_id]
+        return np.concatenate([head, wheels.ravel(), tail, self.command]).astype(np.float64)
+
+    def _ground_frames(self) -> np.ndarray:
+        """Per wheel: its heading on level ground (spin axis × ẑ, normalized), its left (ẑ × heading) and
+        its centre-of-mass velocity, world frame. Shape: (4, 3, 3)."""
+        m, d, mj = self.model, self.data, self.mj
+        frames = np.zeros((4, 3, 3))
+        if self.compiled:
+            centres, axes, linvel, angvel = np.zeros((4, 4, 3))
+            substep.wheel_states(
+                d.xpos, d.xmat, d.xipos, d.cvel, d.subtree_com, m.body_rootid, self.kernel_wheels, centres,
+                axes, linvel, angvel,
+            )  # fmt: skip
+            substep.ground_frames(axes, frames)
+            frames[:, 2] = linvel
+            return frames
+        velocity = np.zeros(6)
         for k, body in enumerate(self.wheels):
             mj.mj_objectVelocity(m, d, mj.mjtObj.mjOBJ_BODY, body, velocity, 0)
             axis = d.xmat[body].reshape(3, 3)[:, 1]
             forward = np.cross(axis, [0.0, 0.0, 1.0])
             forward /= np.linalg.norm(forward)
-            left = np.cross([0.0, 0.0, 1.0], forward)
-            vx, vy = velocity[3:] @ forward, velocity[3:] @ left
-            omega = d.qvel[self.spin_dofs[k]]
-            radius = spec.tire_radius if self.soil is not None else TYRE.r0 - self.tyres.deflection[k] / 3.0
-            roll_speed = omega * radius
-            slip = (roll_speed - vx) / max(abs(vx), abs(roll_speed), 0.5)
-            normal, world_force, sinkage = forces[k]
-            out += [
-                normal,
-                omega,
-                slip,
-                np.arctan2(vy, abs(vx) + 1e-3),
-                sinkage,
-                world_force @ forward,
-                world_force @ left,
-                self.wheel_torque[k],
-                d.qpos[self.susp_qpos[k]],
-            ]
-        out += [d.qpos[a] for a in self.steer_qpos]
-        out += [self.driveline.engine_speed, self.driveline.gear, self.patch_id]
-        out += list(self.command)
-        return np.asarray(out, dtype=np.float64)
-
-    def _tyre_forces(self) -> list[tuple[float, np.ndarray, float]]:
-        """(normal force, world force, sinkage) per wheel, averaged over the last sample's physics steps."""
-        n = max(self.force_count, 1)
-        return [(self.normal_sum[k] / n, self.force_sum[k] / n, self.sinkage_max[k]) for k in range(4)]
+            frames[k] = forward, np.cross([0.0, 0.0, 1.0], forward), velocity[3:]
+        return frames

@@ -62,6 +62,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from plugins.vehicle.hmmwv import HMMWV, engine_torque
@@ -111,6 +112,32 @@ def converter(data: ShaftsData, w_in: float, w_out: float) -> tuple[float, float
     return t_in, t_in, sr
 
 
+STATE = (
+    "gear_index", "since_shift", "engine_speed", "engine_torque", "impeller_torque", "turbine_torque",
+    "speed_ratio", "throttle", "output_torque", "axle_torque", "front_box_speed", "rear_box_speed",
+    "front_shaft_speed", "rear_shaft_speed", "driveshaft_speed", "turbine_speed",
+)  # fmt: skip
+"""The driveline's state and what it logs, in the order of `Driveline.state` (the compiled step's)."""
+
+
+class _Slot:
+    """An attribute stored in the owner's ``state`` array at `STATE`'s index of its name."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.index = STATE.index(name)
+
+    def __get__(self, obj: Driveline, owner: type | None = None) -> float:
+        return float(obj.state[self.index])
+
+    def __set__(self, obj: Driveline, value: float) -> None:
+        obj.state[self.index] = value
+
+
+class _IntSlot(_Slot):
+    def __get__(self, obj: Driveline, owner: type | None = None) -> int:
+        return int(obj.state[self.index])
+
+
 class Driveline:
     """Engine + converter + gearbox + open differentials; call `step` once per physics step.
 
@@ -118,11 +145,34 @@ class Driveline:
     wheels (see the module docstring); their speeds are kept as attributes for logging.
     """
 
+    compiled = True
+    """False: `step` runs `step_reference` (plain Python and numpy; the tests' reference)."""
+
+    gear_index = _IntSlot()
+    """Engaged gear, 0-based."""
+    since_shift, engine_speed, engine_torque = _Slot(), _Slot(), _Slot()
+    impeller_torque, turbine_torque, speed_ratio, throttle = _Slot(), _Slot(), _Slot(), _Slot()
+    output_torque, axle_torque = _Slot(), _Slot()
+    front_box_speed, rear_box_speed, front_shaft_speed = _Slot(), _Slot(), _Slot()
+    rear_shaft_speed, driveshaft_speed, turbine_speed = _Slot(), _Slot(), _Slot()
+
     def __init__(self, spec: HMMWV | None = None, data: ShaftsData | None = None, dt: float = 0.002) -> None:
         self.spec = spec if spec is not None else HMMWV()
         self.data = data if data is not None else ShaftsData()
         self.dt = dt
         self.conical = self.spec.conical_ratio  # 0.2 front and rear, the same in both data sets
+        d, spec = self.data, self.spec
+        tables = (d.gear_ratios, spec.engine_map_rpm, spec.engine_map_torque, spec.engine_loss_rpm,
+                  spec.engine_loss_torque, d.capacity_sr, d.capacity_k, d.ratio_sr, d.torque_ratio)  # fmt: skip
+        self.tables = np.zeros((len(tables), max(len(t) for t in tables)))
+        for row, values in zip(self.tables, tables, strict=True):
+            row[: len(values)] = values
+        self.lengths = np.array([len(t) for t in tables], dtype=np.int64)
+        self.constants = np.array([
+            d.upshift_rpm * RAD_S_PER_RPM, d.downshift_rpm * RAD_S_PER_RPM, d.shift_latency,
+            spec.idle_rpm * RAD_S_PER_RPM, d.idle_gain, d.reverse_flow_band, self.conical, d.engine_inertia, dt,
+        ])  # fmt: skip
+        self.state = np.zeros(len(STATE))
         self.reset()
 
     def reset(self, wheel_speeds: Sequence[float] | np.ndarray | None = None) -> None:
@@ -136,8 +186,13 @@ class Driveline:
         self.output_torque = 0.0  # gearbox output (driveshaft) torque, N*m
         self.speed_ratio = 0.0
         self.throttle = 0.0  # after the idle governor
-        self.wheel_torque = np.zeros(4)
+        self.axle_torque = 0.0
         self._kinematics(np.zeros(4) if wheel_speeds is None else np.asarray(wheel_speeds, dtype=float))
+
+    @property
+    def wheel_torque(self) -> np.ndarray:
+        """The drive torque on each wheel spin (fl, fr, rl, rr; equal: open differentials), N*m."""
+        return np.full(4, self.axle_torque)
 
     @property
     def gear(self) -> int:
@@ -212,6 +267,14 @@ class Driveline:
             wheel_speeds: Spin rates of fl, fr, rl, rr (rad/s, positive rolling forward).
             throttle: Pedal in [0, 1].
         """
+        if not self.compiled:
+            return self.step_reference(wheel_speeds, throttle)
+        w = np.asarray(wheel_speeds, dtype=np.float64)
+        shafts_step(w, float(throttle), self.state, self.tables, self.lengths, self.constants)
+        return np.full(4, self.state[9])
+
+    def step_reference(self, wheel_speeds: Sequence[float] | np.ndarray, throttle: float) -> np.ndarray:
+        """`step` in plain Python and numpy."""
         d, spec = self.data, self.spec
         w = np.asarray(wheel_speeds, dtype=float)
         self._kinematics(w)
@@ -225,8 +288,82 @@ class Driveline:
             d, self.engine_speed, self.turbine_speed
         )
         self.output_torque = self.turbine_torque / self.gear_ratio
-        self.wheel_torque = np.full(4, self.output_torque / (4.0 * self.conical))
+        self.axle_torque = self.output_torque / (4.0 * self.conical)
         accel = (self.engine_torque - self.impeller_torque) / d.engine_inertia
         self.engine_speed = max(self.engine_speed + self.dt * accel, 0.0)
         self.since_shift += self.dt
-        return self.wheel_torque.copy()
+        return self.wheel_torque
+
+
+@numba.njit(cache=True)
+def _interp(x: float, xs: np.ndarray, ys: np.ndarray, n: int) -> float:
+    """``np.interp(x, xs[:n], ys[:n])`` for increasing `xs`: held at the ends, linear between."""
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1]
+    j = 0
+    while x >= xs[j + 1]:
+        j += 1
+    if x == xs[j]:
+        return ys[j]
+    slope = (ys[j + 1] - ys[j]) / (xs[j + 1] - xs[j])
+    return slope * (x - xs[j]) + ys[j]
+
+
+@numba.njit(cache=True)
+def shafts_step(w, throttle, state, tables, lengths, constants):
+    """`Driveline.step_reference`, compiled: advances `state` (`STATE`'s order) in place.
+
+    `tables`: rows gear ratios, engine map rpm and torque, loss rpm and torque, converter capacity SR
+    and K, torque-ratio SR and TR, each `lengths` long; `constants`: upshift and downshift speeds,
+    shift latency, idle speed (rad/s), idle gain, reverse-flow band, conical ratio, crank inertia, dt.
+    """
+    upshift, downshift, latency, idle, idle_gain, band, conical, inertia, dt = (
+        constants[0], constants[1], constants[2], constants[3], constants[4], constants[5], constants[6],
+        constants[7], constants[8],
+    )  # fmt: skip
+    ratios = tables[0]
+    gear = int(state[0])
+    since_shift, engine_speed = state[1], state[2]
+    front_box = 0.5 * (w[0] + w[1])
+    rear_box = 0.5 * (w[2] + w[3])
+    front_shaft = front_box / conical
+    rear_shaft = rear_box / conical
+    driveshaft = 0.5 * (front_shaft + rear_shaft)
+    turbine = driveshaft / ratios[gear]
+    if since_shift >= latency:
+        if turbine > upshift:
+            if gear < lengths[0] - 1:
+                gear += 1
+                since_shift = 0.0
+        elif turbine < downshift and gear > 0:
+            gear -= 1
+            since_shift = 0.0
+    ratio = ratios[gear]
+    turbine = driveshaft / ratio
+    governor = min(1.0, idle_gain * max(0.0, idle - engine_speed) / idle)
+    pedal = max(min(max(throttle, 0.0), 1.0), governor)
+    rpm = engine_speed / RAD_S_PER_RPM
+    crank = pedal * _interp(rpm, tables[1], tables[2], lengths[1]) + _interp(
+        rpm, tables[3], tables[4], lengths[3]
+    )
+    if engine_speed <= 1e-9:
+        impeller, turbine_torque, sr = 0.0, 0.0, 0.0
+    else:
+        sr = max(turbine / engine_speed, 0.0)
+        if sr <= 1.0:
+            impeller = (engine_speed / _interp(sr, tables[5], tables[6], lengths[5])) ** 2
+            turbine_torque = _interp(sr, tables[7], tables[8], lengths[7]) * impeller
+        else:
+            k = _interp(max(2.0 - sr, 0.0), tables[5], tables[6], lengths[5])
+            sign = 1.0 - 2.0 * min((sr - 1.0) / band, 1.0)
+            impeller = sign * (engine_speed / k) ** 2
+            turbine_torque = impeller
+    output = turbine_torque / ratio
+    state[0], state[1] = gear, since_shift + dt
+    state[2] = max(engine_speed + dt * ((crank - impeller) / inertia), 0.0)
+    state[3], state[4], state[5], state[6], state[7] = crank, impeller, turbine_torque, sr, pedal
+    state[8], state[9] = output, output / (4.0 * conical)
+    state[10], state[11], state[12], state[13] = front_box, rear_box, front_shaft, rear_shaft
+    state[14], state[15] = driveshaft, turbine

@@ -66,13 +66,30 @@ class SoilGrid:
 
     def __init__(self, params: SoilParams) -> None:
         self.params = params
-        self.tiles: dict[tuple[int, int], np.ndarray] = {}
+        self.pool = np.zeros((8, TILE, TILE))
+        """The allocated tiles; `slots` maps a tile's (i, j) to its index here."""
+        self.slots: dict[tuple[int, int], int] = {}
+        p = params
+        self.constants = np.array([
+            p.grid, p.elastic_k, p.k_c, p.k_phi, p.n, p.damping, p.cohesion,
+            np.tan(np.deg2rad(p.friction_angle_deg)), p.janosi_k,
+        ])  # fmt: skip
+
+    @property
+    def tiles(self) -> dict[tuple[int, int], np.ndarray]:
+        """The allocated tiles by their (i, j) (views into `pool`)."""
+        return {key: self.pool[slot] for key, slot in self.slots.items()}
+
+    def _slot(self, key: tuple[int, int]) -> int:
+        slot = self.slots.get(key)
+        if slot is None:
+            slot = self.slots[key] = len(self.slots)
+            if slot == len(self.pool):
+                self.pool = np.concatenate([self.pool, np.zeros_like(self.pool)])
+        return slot
 
     def _tile(self, key: tuple[int, int]) -> np.ndarray:
-        tile = self.tiles.get(key)
-        if tile is None:
-            tile = self.tiles[key] = np.zeros((TILE, TILE))
-        return tile
+        return self.pool[self._slot(key)]
 
     def gather(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Heights at integer nodes (i, j). Shape: like i."""
@@ -100,6 +117,34 @@ class SoilGrid:
     def max_rut_depth(self) -> float:
         """Deepest plastic deformation so far (m, positive down)."""
         return max((-tile.min() for tile in self.tiles.values()), default=0.0)
+
+    def wheels(
+        self, kinematics: np.ndarray, radius: float, width: float, bodies: np.ndarray, xfrc: np.ndarray,
+        force_sum: np.ndarray, normal_sum: np.ndarray, sinkage_max: np.ndarray,
+    ) -> None:  # fmt: skip
+        """`wheel` for every wheel in one compiled call: forces into ``xfrc_applied``, the sample's sums.
+
+        Args:
+            kinematics: Centres, spin axes, linear and angular velocities of the wheels, world.
+                Shape: (4, n_wheels, 3).
+            radius, width: The tyre's (m).
+            bodies: Each wheel's body id (its row of `xfrc`).
+            xfrc: MuJoCo's ``xfrc_applied``; the wheels' rows are set.
+            force_sum, normal_sum, sinkage_max: The sample's force and normal-force sums (grown) and
+                deepest sinkage (raised), per wheel.
+        """
+        boxes = _boxes(kinematics[0], kinematics[1], radius, width, self.params.grid)
+        n = boxes.shape[0]
+        slots = np.full((n, 2, 2), -1, dtype=np.int64)
+        for k in range(n):
+            if boxes[k, 0, 0] > boxes[k, 1, 0]:  # no contact possible
+                continue
+            t0, t1 = boxes[k, 0] // TILE, boxes[k, 1] // TILE
+            for a in range(int(t1[0] - t0[0]) + 1):
+                for b in range(int(t1[1] - t0[1]) + 1):
+                    slots[k, a, b] = self._slot((int(t0[0] + a), int(t0[1] + b)))
+        _wheels(self.pool, slots, boxes, kinematics, radius, width, self.constants, bodies, xfrc, force_sum,
+                normal_sum, sinkage_max)  # fmt: skip
 
     def wheel(
         self,
@@ -246,6 +291,62 @@ def _footprint(
         out[4] += oz * fx - ox * fz
         out[5] += ox * fy - oy * fx
         out[6] += fz
+
+
+@numba.njit(cache=True)
+def _boxes(centres, axes, radius, width, h):
+    """Per wheel, the grid box of its footprint ([[i0, j0], [i1, j1]]; i0 > i1 where the wheel is above
+    the undisturbed level, as `SoilGrid.wheel` skips it). Shape: (n, 2, 2)."""
+    n = centres.shape[0]
+    boxes = np.empty((n, 2, 2), dtype=np.int64)
+    for k in range(n):
+        bottom = centres[k, 2] - radius
+        if bottom > 0.005:
+            boxes[k, 0, 0], boxes[k, 1, 0] = 1, 0
+            continue
+        _, _, box, _ = _geometry(centres[k], axes[k], bottom, radius, width, h)
+        boxes[k] = box
+    return boxes
+
+
+@numba.njit(cache=True)
+def _wheels(
+    pool, slots, boxes, kinematics, radius, width, c, bodies, xfrc, force_sum, normal_sum, sinkage_max
+):
+    """`SoilGrid.wheels`' compiled part: per wheel the footprint's heights gathered from the tiles
+    `slots` names, `_footprint`, the heights written back and the forces applied."""
+    h = c[0]
+    for k in range(boxes.shape[0]):
+        b = bodies[k]
+        out = np.zeros(8)
+        if boxes[k, 0, 0] <= boxes[k, 1, 0]:
+            centre, axis, velocity, omega = (
+                kinematics[0, k],
+                kinematics[1, k],
+                kinematics[2, k],
+                kinematics[3, k],
+            )
+            forward, left, box, half_len = _geometry(centre, axis, centre[2] - radius, radius, width, h)
+            i0, j0 = box[0, 0], box[0, 1]
+            ni, nj = box[1, 0] - i0 + 1, box[1, 1] - j0 + 1
+            ti0, tj0 = i0 // TILE, j0 // TILE
+            patch = np.empty((ni, nj))
+            for a in range(ni):
+                for bb in range(nj):
+                    i, j = i0 + a, j0 + bb
+                    patch[a, bb] = pool[slots[k, i // TILE - ti0, j // TILE - tj0], i % TILE, j % TILE]
+            _footprint(patch, i0, j0, h, centre, forward, left, axis, velocity, omega, radius, width, half_len,
+                       c[1], c[2] / width + c[3], c[4], c[5], c[6], c[7], c[8], out)  # fmt: skip
+            for a in range(ni):
+                for bb in range(nj):
+                    i, j = i0 + a, j0 + bb
+                    pool[slots[k, i // TILE - ti0, j // TILE - tj0], i % TILE, j % TILE] = patch[a, bb]
+        for i in range(3):
+            xfrc[b, i] = out[i]
+            xfrc[b, 3 + i] = out[3 + i]
+            force_sum[k, i] += out[i]
+        normal_sum[k] += out[6]
+        sinkage_max[k] = max(sinkage_max[k], out[7])
 
 
 def reference(grid: SoilGrid, center: np.ndarray, axis: np.ndarray, velocity: np.ndarray,

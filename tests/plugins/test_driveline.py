@@ -196,3 +196,24 @@ def test_reverse_flow_brakes_the_turbine_and_is_continuous_through_sr_one() -> N
     # At most ~7 N*m per 0.001 of SR; Chrono's sign flip at SR = 1 would be a 2 x 51 N*m jump here.
     assert np.max(np.abs(np.diff(turbine))) < 10.0
     assert converter(DATA, w_in, 1.1 * w_in)[1] == pytest.approx(-((w_in / 18.0) ** 2))
+
+
+def test_the_compiled_step_is_the_reference_step() -> None:
+    """`Driveline.step` (numba) against `step_reference` over a drive that shifts up and down, runs
+    the turbine past the crank (reverse flow) and idles: every state value equal to 1e-12."""
+    from plugins.vehicle.driveline import STATE
+
+    rng = np.random.default_rng(0)
+    compiled, reference = Driveline(), Driveline()
+    t = np.arange(0.0, 12.0, compiled.dt)
+    wheel = np.interp(t, [0, 4, 7, 9, 12], [0, 60, 90, 5, 0]) + rng.normal(0, 0.5, (4, t.size))
+    throttle = np.where((t > 7) & (t < 9), 0.0, np.clip(np.sin(t) + 0.6, 0, 1))
+    gears, ratios = set(), []
+    for k in range(t.size):
+        a = compiled.step(wheel[:, k], throttle[k])
+        b = reference.step_reference(wheel[:, k], throttle[k])
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(compiled.state, reference.state, rtol=1e-12, atol=1e-9, err_msg=str(STATE))
+        gears.add(compiled.gear)
+        ratios.append(compiled.speed_ratio)
+    assert gears == {1, 2, 3} and max(ratios) > 1.0 and min(ratios) < 0.5

@@ -32,6 +32,26 @@ class Checked(SoilGrid):
         Checked.calls.append(int(want["normal"] > 0))
         return got
 
+    def wheels(self, kinematics, radius, width, bodies, xfrc, force_sum, normal_sum, sinkage_max):  # type: ignore[no-untyped-def]
+        twin = copy.deepcopy(self)
+        wants = [reference(twin, *(kinematics[i, k].copy() for i in range(4)), radius, width)
+                 for k in range(kinematics.shape[1])]  # fmt: skip
+        normal_before, sinkage_before = normal_sum.copy(), sinkage_max.copy()
+        super().wheels(kinematics, radius, width, bodies, xfrc, force_sum, normal_sum, sinkage_max)
+        for k, want in enumerate(wants):
+            scale = max(1.0, float(np.abs(want["force"]).max()))
+            np.testing.assert_allclose(xfrc[bodies[k], :3], want["force"], rtol=1e-9, atol=1e-9 * scale)
+            np.testing.assert_allclose(xfrc[bodies[k], 3:], want["torque"], rtol=1e-9, atol=1e-9 * scale)
+            normal = normal_sum[k] - normal_before[k]
+            assert normal == pytest.approx(want["normal"], rel=1e-9, abs=1e-9 * scale)
+            assert sinkage_max[k] == pytest.approx(
+                max(sinkage_before[k], want["sinkage"]), rel=1e-12, abs=1e-15
+            )
+            Checked.calls.append(int(want["normal"] > 0))
+        assert set(self.tiles) == set(twin.tiles)
+        for key, tile in twin.tiles.items():
+            np.testing.assert_allclose(self.tiles[key], tile, rtol=0, atol=1e-15)
+
 
 def test_the_footprint_matches_the_formulas_on_a_soft_soil_run(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(vehicle, "SoilGrid", Checked)
@@ -55,3 +75,14 @@ def test_a_footprint_across_four_tiles_leaves_the_same_ruts() -> None:
         center = np.array([border + 0.02 * k, border, 0.45 - 0.03 * k])
         grid.wheel(center, axis, np.array([2.0, -0.6, -0.1]), np.array([-3.0, 8.0, 0.5]), 0.47, 0.32)
     assert Checked.calls == [1, 1, 1] and len(grid.tiles) == 4 and grid.max_rut_depth() > 0.05
+    # The same three through `wheels` (one wheel each time) on a fresh grid.
+    batched, xfrc = Checked(SoilParams()), np.zeros((2, 6))
+    for k in range(3):
+        center = np.array([border + 0.02 * k, border, 0.45 - 0.03 * k])
+        kinematics = np.array([center, axis, [2.0, -0.6, -0.1], [-3.0, 8.0, 0.5]])[:, None, :]
+        batched.wheels(
+            kinematics, 0.47, 0.32, np.array([1]), xfrc, np.zeros((1, 3)), np.zeros(1), np.zeros(1)
+        )
+    assert Checked.calls == [1] * 6 and set(batched.tiles) == set(grid.tiles)
+    for key, tile in grid.tiles.items():
+        np.testing.assert_array_equal(batched.tiles[key], tile)

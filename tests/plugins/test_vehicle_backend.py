@@ -121,3 +121,28 @@ def test_bumpy_patch_is_rebuilt_from_its_id() -> None:
 def test_sample_dt_must_be_a_multiple_of_the_physics_step() -> None:
     with pytest.raises(ValueError, match="whole multiple"):
         VehicleBackend(VehicleParams()).make(TerrainParams(), 0, 0.003)
+
+
+@pytest.mark.parametrize(("terrain", "seconds"), [("flat", 1.5), ("bumpy", 1.5), ("soft_soil", 0.2)])
+def test_the_compiled_step_is_the_plain_numpy_step(
+    terrain: str, seconds: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`plugins.vehicle.substep` and the compiled driveline against `_substep_reference` and
+    `Driveline.step_reference`, from the same reset, under steering, throttle and braking; soil only
+    for 0.2 s, since its plastic ruts amplify a rounding difference within a second."""
+    from plugins.vehicle.driveline import Driveline
+
+    def run(compiled: bool) -> np.ndarray:
+        monkeypatch.setattr(VehicleSim, "compiled", compiled)
+        monkeypatch.setattr(Driveline, "compiled", compiled)
+        sim = make(terrain, seed=3)
+        rows = [sim.read()]
+        for k in range(round(seconds / sim.sample_dt)):
+            t = k * sim.sample_dt
+            sim.step(np.array([0.6 * np.sin(2.0 * t), 0.7 if t < 1.0 else 0.1, 0.4 if t >= 1.0 else 0.0]))
+            rows.append(sim.read())
+        return np.array(rows)
+
+    reference, compiled = run(False), run(True)
+    assert np.ptp(col(reference, "chassis.vel_body.x")) > 0.1  # it drove
+    np.testing.assert_allclose(compiled, reference, rtol=1e-8, atol=1e-8)
