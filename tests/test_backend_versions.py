@@ -24,17 +24,17 @@ PINNED = {
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
         "6",
-        "931143b108fcc2bdbcf879e21c4bb9c163fc18120f49ec20a6b6b14b6c666ad1",
+        "cabcebad802677ff7dd56e79e2fdf22d31d305cb45fb6f3f413da4ab461597e6",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",
-        "4",
-        "85c5f311fd0c831318f8aae6b44885f27c14881c3d4fbdf647d1c461d3890f34",
+        "5",
+        "20841afa80a91b371d30a887aaeb2806a18bca172d918c8f1d795c97a732adda",
     ),
     "reacher.mujoco": (
         "examples/reacher/abstractor_reacher/backend.py",
-        "3",
-        "2c8534522cfe368597bf5cacd091399ee11dc99a415e0763899f049c58929d8f",
+        "4",
+        "06663ac557939a0919a97e8d23a1f30f934b973e71b0903d58d105efb7a171a3",
     ),
 }
 """Update a row together with the backend's `version` whenever its source changes."""

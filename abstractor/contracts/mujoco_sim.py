@@ -17,6 +17,7 @@ import abc
 import hashlib
 import importlib.metadata
 import json
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -52,22 +53,24 @@ class BadStateWatch:
         self.kinds = [
             (int(getattr(mujoco.mjtWarning, name)), short) for name, short in BAD_STATE_WARNINGS.items()
         ]
+        self.counters = data.warning.number  # a view of every warning's counter
+        self.index = np.array([kind for kind, _ in self.kinds])
 
     def arm(self) -> None:
         """Zero the counters of the bad-state warnings."""
-        for kind, _ in self.kinds:
-            self.data.warning[kind].number = 0
+        self.counters[self.index] = 0
 
     def check(self) -> StepInfo | None:
         """``StepInfo(unstable=True)`` naming the bad quantities when MuJoCo found one, else None."""
-        bad = [short for kind, short in self.kinds if self.data.warning[kind].number > 0]
+        counts = self.counters[self.index]
+        if not counts.any():
+            return None
+        bad = [short for (_, short), count in zip(self.kinds, counts, strict=True) if count > 0]
         state = [short for short in bad if short != "ctrl"]
         if state:
             reason = f"MuJoCo reset a non-finite or huge state (bad {', '.join(state)})"
             return StepInfo(unstable=True, reason=reason)
-        if bad:
-            return StepInfo(unstable=True, reason="MuJoCo dropped a non-finite or huge control")
-        return None
+        return StepInfo(unstable=True, reason="MuJoCo dropped a non-finite or huge control")
 
 
 def mujoco_version() -> str:
@@ -98,20 +101,25 @@ def state_status(watch: BadStateWatch, data: Any, max_qvel: float) -> StepInfo |
     bad = watch.check()  # MuJoCo resets a NaN or huge state itself: the state read is finite
     if bad is not None:
         return bad
-    if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+    top = float(np.abs(data.qvel).max())  # NaN when any speed is
+    if not (math.isfinite(top) and np.isfinite(data.qpos).all()):
         return StepInfo(unstable=True, reason="non-finite state")
-    if np.abs(data.qvel).max() > max_qvel:
+    if top > max_qvel:
         return StepInfo(unstable=True, reason=f"solver blow-up (|qvel| > {max_qvel:g})")
     return None
 
 
+STABLE = StepInfo()
+"""The status of a step that went well (`StepInfo` is frozen: one instance serves every step)."""
+
+
 def euler_zyx(quat: np.ndarray) -> tuple[float, float, float]:
     """ZYX Euler angles (roll, pitch, yaw, rad) of a MuJoCo quaternion (w, x, y, z)."""
-    w, x, y, z = quat
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return float(roll), float(pitch), float(yaw)
+    w, x, y, z = quat.tolist()
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
 
 
 class MujocoSimulation(Simulation, abc.ABC):
@@ -235,7 +243,7 @@ class MujocoSimulation(Simulation, abc.ABC):
         roll, pitch, _ = euler_zyx(self.data.xquat[self.tilt_body])
         if abs(roll) > self.tilt_limits[0] or abs(pitch) > self.tilt_limits[1]:
             return StepInfo(unstable=True, reason=f"rollover (roll {roll:.2f}, pitch {pitch:.2f} rad)")
-        return self._end() or StepInfo()
+        return self._end() or STABLE
 
     def render(self, width: int = 640, height: int = 480) -> np.ndarray:
         """An RGB frame (height, width, 3) of the scene through `camera`."""

@@ -79,6 +79,7 @@ class VehicleBackend(Backend):
         return VehicleSim(self.params, regime, seed, sample_dt)
 
 
+N_SIGNALS = len(CATALOG.names)
 TYRE = hmmwv_tmeasy("json")
 """The TMeasy tyre on rigid ground: Chrono's GuessTruck80Par set of the HMMWV JSON (load index 108)."""
 
@@ -101,8 +102,8 @@ class _Views:
     the data's buffers, which never move)."""
 
     def __init__(self, model: Any, data: Any) -> None:
-        for name in ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "xpos", "xmat", "xipos", "cvel",
-                     "subtree_com"):  # fmt: skip
+        for name in ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "xpos", "xquat", "xmat", "xipos",
+                     "cvel", "subtree_com"):  # fmt: skip
             setattr(self, name, getattr(data, name))
         self.dof_frictionloss = model.dof_frictionloss
         self.body_rootid = model.body_rootid
@@ -324,9 +325,35 @@ class VehicleSim(MujocoSimulation):
         return None
 
     def read(self) -> np.ndarray:
-        m, d, mj, spec = self.model, self.data, self.mj, self.spec
+        if not self.compiled:
+            return self._read_reference()
+        m, d, mj, v = self.model, self.data, self.mj, self.views
+        out = np.empty(N_SIGNALS)
         velocity = np.zeros(6)
         # The chassis frame's origin (XBODY), as the pose signals; BODY would be the centre of mass.
+        mj.mj_objectVelocity(m, d, mj.mjtObj.mjOBJ_XBODY, self.chassis, velocity, 1)
+        out[0:3] = v.xpos[self.chassis]
+        out[3:6] = euler_zyx(v.xquat[self.chassis])
+        out[6:9], out[9:12], out[12:15] = velocity[3:], v.qvel[0:3], velocity[:3]
+        if self.soil is not None:
+            radius = np.full(4, self.spec.tire_radius)
+        else:
+            radius = TYRE.r0 - self.tyres.deflection / 3.0
+        ix = self.kernel_index
+        substep.wheel_signals(
+            v.xpos, v.xmat, v.xipos, v.cvel, v.subtree_com, v.body_rootid, self.kernel_wheels, v.qvel, v.qpos,
+            ix[substep.SPIN : substep.SPIN + 4], ix[substep.SUSP_QPOS : substep.SUSP_QPOS + 4], radius,
+            self.normal_sum, self.force_sum, self.force_count, self.sinkage_max, self.wheel_torque, out[15:51],
+        )  # fmt: skip
+        out[51:53] = v.qpos[self.steer_qpos]
+        out[53], out[54], out[55] = self.driveline.engine_speed, self.driveline.gear, self.patch_id
+        out[56:59] = self.command
+        return out
+
+    def _read_reference(self) -> np.ndarray:
+        """`read` in plain numpy and MuJoCo's `mj_objectVelocity`."""
+        m, d, mj, spec = self.model, self.data, self.mj, self.spec
+        velocity = np.zeros(6)
         mj.mj_objectVelocity(m, d, mj.mjtObj.mjOBJ_XBODY, self.chassis, velocity, 1)
         roll, pitch, yaw = euler_zyx(d.xquat[self.chassis])
         head = [*d.xpos[self.chassis], roll, pitch, yaw, *velocity[3:], *d.qvel[0:3], *velocity[:3]]
@@ -362,15 +389,6 @@ class VehicleSim(MujocoSimulation):
         its centre-of-mass velocity, world frame. Shape: (4, 3, 3)."""
         m, d, mj = self.model, self.data, self.mj
         frames = np.zeros((4, 3, 3))
-        if self.compiled:
-            centres, axes, linvel, angvel = np.zeros((4, 4, 3))
-            substep.wheel_states(
-                d.xpos, d.xmat, d.xipos, d.cvel, d.subtree_com, m.body_rootid, self.kernel_wheels, centres,
-                axes, linvel, angvel,
-            )  # fmt: skip
-            substep.ground_frames(axes, frames)
-            frames[:, 2] = linvel
-            return frames
         velocity = np.zeros(6)
         for k, body in enumerate(self.wheels):
             mj.mj_objectVelocity(m, d, mj.mjtObj.mjOBJ_BODY, body, velocity, 0)

@@ -139,6 +139,38 @@ def ground_frames(axes, frames):
         frames[k, 1, 0], frames[k, 1, 1] = -frames[k, 0, 1], frames[k, 0, 0]
 
 
+@numba.njit(cache=True)
+def wheel_signals(
+    xpos, xmat, xipos, cvel, subtree_com, rootid, wheels, qvel, qpos, spin_dofs, susp_qpos, radius,
+    normal_sum, force_sum, count, sinkage_max, wheel_torque, out,
+):  # fmt: skip
+    """The nine signals of each wheel (`plugins.vehicle.signals`' order: normal force, spin, slip,
+    slip angle, sinkage, longitudinal and lateral force, drive torque, suspension travel) into `out`
+    (4 x 9). Forces are the sample's means (`count` physics steps); the slip's rolling radius is
+    `radius` per wheel; the heading is level (spin axis × ẑ)."""
+    kin = np.zeros((4, 4, 3))
+    wheel_states(xpos, xmat, xipos, cvel, subtree_com, rootid, wheels, kin[0], kin[1], kin[2], kin[3])
+    frames = np.zeros((4, 3, 3))
+    ground_frames(kin[1], frames)
+    n = max(count, 1)
+    for k in range(4):
+        f, left, v = frames[k, 0], frames[k, 1], kin[2, k]
+        vx = v[0] * f[0] + v[1] * f[1] + v[2] * f[2]
+        vy = v[0] * left[0] + v[1] * left[1] + v[2] * left[2]
+        omega = qvel[spin_dofs[k]]
+        roll_speed = omega * radius[k]
+        fx, fy, fz = force_sum[k, 0] / n, force_sum[k, 1] / n, force_sum[k, 2] / n
+        out[9 * k + 0] = normal_sum[k] / n
+        out[9 * k + 1] = omega
+        out[9 * k + 2] = (roll_speed - vx) / max(max(abs(vx), abs(roll_speed)), 0.5)
+        out[9 * k + 3] = math.atan2(vy, abs(vx) + 1e-3)
+        out[9 * k + 4] = sinkage_max[k]
+        out[9 * k + 5] = fx * f[0] + fy * f[1] + fz * f[2]
+        out[9 * k + 6] = fx * left[0] + fy * left[1] + fz * left[2]
+        out[9 * k + 7] = wheel_torque[k]
+        out[9 * k + 8] = qpos[susp_qpos[k]]
+
+
 def as_index(values: list[int] | np.ndarray) -> np.ndarray:
     """An int64 index array for the kernels."""
     return np.asarray(values, dtype=np.int64)
