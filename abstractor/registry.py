@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import json
+import types
 import warnings
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
@@ -222,7 +223,8 @@ _loaded = False
 
 
 def load_plugins() -> None:
-    """Import every entry point of the group `abstractor.plugins` once."""
+    """Import every entry point of the group `abstractor.plugins` once (calling the callable an entry point
+    names, or a module's ``register_plugins`` where it has one)."""
     global _loaded
     if _loaded:
         return
@@ -234,6 +236,8 @@ def load_plugins() -> None:
         with _origin(origin):
             try:
                 loaded = entry_point.load()
+                if isinstance(loaded, types.ModuleType):  # a package may register on request
+                    loaded = getattr(loaded, "register_plugins", None)
                 if callable(loaded) and not isinstance(loaded, type):
                     loaded()
             except Exception as exc:
@@ -245,6 +249,16 @@ def load_plugins() -> None:
                     RuntimeWarning,
                     stacklevel=2,
                 )
+
+
+def skip_entry_points() -> None:
+    """Use only the plugins registered so far: entry points are not loaded in this process.
+
+    For a worker process handed the plugins it runs (`abstractor.data.executor.CollectionJob`): it then
+    imports their modules only, not every installed plugin and what those import (torch, Pinocchio).
+    """
+    global _loaded
+    _loaded = True
 
 
 def _builtin_first(entry_point: metadata.EntryPoint) -> tuple[int, str]:

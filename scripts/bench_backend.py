@@ -1,7 +1,7 @@
 """Backend throughput: single-process steps/s and real-time factor per regime, and the speed-up of
 collecting with 2 processes over 1, measured in the same run.
 
-    .venv/bin/python scripts/bench_backend.py specs/hmmwv.yaml [--seconds 5] [--episodes 8] [--soil-baseline]
+    .venv/bin/python scripts/bench_backend.py specs/hmmwv.yaml [--seconds 5] [--episodes 150] [--soil-baseline]
         [--numpy-baseline]
 
 The stepping loop alone is timed, after an untimed warm-up, in one process (the paper's measure).
@@ -63,7 +63,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("spec")
     parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds timed per regime")
-    parser.add_argument("--episodes", type=int, default=8, help="flat episodes per collection run")
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=150,
+        help="flat episodes per collection run (enough that the workers' start-up, about a second, is "
+        "amortised as in a real collection)",
+    )
     parser.add_argument(
         "--soil-baseline", action="store_true", help="also time the plain-numpy soil footprint"
     )

@@ -24,7 +24,7 @@ PINNED = {
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
         "6",
-        "cabcebad802677ff7dd56e79e2fdf22d31d305cb45fb6f3f413da4ab461597e6",
+        "81086d6ad8024be2752e3028c5c17e72f8ed162e555da40bb526da4061689b4d",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",
@@ -187,6 +187,7 @@ def test_source_files_follow_the_imports() -> None:
         "plugins/vehicle/mjcf.py",
         "plugins/vehicle/signals.py",
         "plugins/vehicle/soil.py",
+        "plugins/vehicle/soil_reference.py",
         "plugins/vehicle/substep.py",
         "plugins/vehicle/terrain.py",
         "plugins/vehicle/tmeasy.py",

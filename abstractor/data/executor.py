@@ -97,6 +97,7 @@ def _init_worker(job: CollectionJob) -> None:
     # Ctrl-C is the parent's to handle: it stops submitting and lets running episodes finish.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+    reg.skip_entry_points()  # the job brings its backend and excitation: import those, not every plugin
     _worker_runner = job.runner()
 
 
