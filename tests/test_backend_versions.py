@@ -24,7 +24,7 @@ PINNED = {
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
         "6",
-        "81086d6ad8024be2752e3028c5c17e72f8ed162e555da40bb526da4061689b4d",
+        "4dd1312d051fb112593da3ee59861d24e6da68b5235a319b7ae58e7bee178ab4",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",

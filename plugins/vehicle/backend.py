@@ -162,7 +162,6 @@ class VehicleSim(MujocoSimulation):
         self.mu_scale = np.full(4, self.spec.tire_mu / TYRE.mu0)
         self.soil: SoilGrid | None = None
         self.command = np.zeros(3)
-        self.center_steer = 0.0
         self.wheel_torque = np.zeros(4)
         self._clear()
 
@@ -206,6 +205,15 @@ class VehicleSim(MujocoSimulation):
         self.steer = np.zeros(1)
         self.views = _Views(m, self.data)
 
+    @property
+    def center_steer(self) -> float:
+        """The rate-limited bicycle steering angle (rad); the road wheels' angles follow by Ackermann."""
+        return float(self.steer[0])
+
+    @center_steer.setter
+    def center_steer(self, value: float) -> None:
+        self.steer[0] = value
+
     def _rest(self) -> None:
         """Driveline, tyres and soil at rest; brakes on while gravity is ramped in over 30 % of `settle_s`
         (80 % on soil)."""
@@ -230,13 +238,11 @@ class VehicleSim(MujocoSimulation):
             self._substep_reference(command, powered)
             return
         m, d, line, tyres, v = self.model, self.data, self.driveline, self.tyres, self.views
-        self.steer[0] = self.center_steer
         shifted = substep.controls(
             command, powered, self.steer, line.state, line.tables, line.lengths, line.constants, v.qpos,
             v.qvel, v.ctrl, v.qfrc_applied, v.xfrc_applied, v.dof_frictionloss, self.kernel_index,
             self.kernel_constants, self.susp_ref, self.k3, self.omega, self.wheel_torque,
         )  # fmt: skip
-        self.center_steer = float(self.steer[0])
         if shifted:
             self._gear_inertia()
         self.mj.mj_step1(m, d)
