@@ -24,7 +24,7 @@ PINNED = {
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
         "6",
-        "4dd1312d051fb112593da3ee59861d24e6da68b5235a319b7ae58e7bee178ab4",
+        "79922100968282c9107671afa1234f9fd54a21dcf2c2d55ed159f34c549ec9d1",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",

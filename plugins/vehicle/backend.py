@@ -97,21 +97,6 @@ def vehicle_xml(params: VehicleParams, terrain: TerrainParams) -> str:
     return mjcf.vehicle_xml(spec, ground, params.physics_dt, hfield, Driveline())
 
 
-class _Views:
-    """The MuJoCo arrays the compiled step reads and writes, looked up once (they alias the model's and
-    the data's buffers, which never move)."""
-
-    def __init__(self, model: Any, data: Any) -> None:
-        for name in ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "xpos", "xquat", "xmat", "xipos",
-                     "cvel", "subtree_com"):  # fmt: skip
-            setattr(self, name, getattr(data, name))
-        self.dof_frictionloss = model.dof_frictionloss
-        self.body_rootid = model.body_rootid
-
-    def __getattr__(self, name: str) -> Any:  # for mypy: the attributes set above
-        raise AttributeError(name)
-
-
 class VehicleSim(MujocoSimulation):
     """One vehicle on one terrain. `step` holds the driver command for `sample_dt`.
 
@@ -203,7 +188,7 @@ class VehicleSim(MujocoSimulation):
         self.kinematics = np.zeros((4, 4, 3))  # centres, axes, linear and angular velocities
         self.omega = np.zeros(4)
         self.steer = np.zeros(1)
-        self.views = _Views(m, self.data)
+        self.views = substep.Views(m, self.data)
 
     @property
     def center_steer(self) -> float:

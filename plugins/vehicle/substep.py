@@ -11,6 +11,7 @@ them, and, on rigid ground, the TMeasy forces of `plugins.vehicle.tyres`, writte
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba
 import numpy as np
@@ -171,6 +172,16 @@ def wheel_signals(
         out[9 * k + 8] = qpos[susp_qpos[k]]
 
 
-def as_index(values: list[int] | np.ndarray) -> np.ndarray:
-    """An int64 index array for the kernels."""
-    return np.asarray(values, dtype=np.int64)
+class Views:
+    """The MuJoCo arrays the compiled step reads and writes, looked up once (they alias the model's and
+    the data's buffers, which never move)."""
+
+    def __init__(self, model: Any, data: Any) -> None:
+        for name in ("qpos", "qvel", "ctrl", "qfrc_applied", "xfrc_applied", "xpos", "xquat", "xmat", "xipos",
+                     "cvel", "subtree_com"):  # fmt: skip
+            setattr(self, name, getattr(data, name))
+        self.dof_frictionloss = model.dof_frictionloss
+        self.body_rootid = model.body_rootid
+
+    def __getattr__(self, name: str) -> Any:  # for mypy: the attributes set above
+        raise AttributeError(name)
