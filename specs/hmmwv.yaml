@@ -53,8 +53,9 @@ collection:
   excitation:
     plugin: vehicle_maneuvers
     params: {duration_min_s: 20.0, duration_max_s: 20.0}
-  # CPU-sized default: a few minutes on 2 cores (the paper's 82k flat / 2k soil episodes are `paper`).
-  episodes: {flat: 120, soft: 40, bumpy: 20}
+  # CPU-sized default: about 5 minutes on 2 cores with backend version 6 (the paper's 82k flat / 2k soil
+  # episodes are `paper`).
+  episodes: {flat: 240, soft: 120, bumpy: 20}
   warmup_s: 1.0
   val_ratio: 0.2
   seed: 0
@@ -66,12 +67,12 @@ model:
   plugin: causal_transformer
   params: {n_layer: 4, n_head: 4, n_embd: 128, context: 32, position: rope, window: 3}
 training:
-  # CPU-sized: 10 epochs x 300 batches (the paper's 80 x 2000 is `paper`).
+  # CPU-sized: 20 epochs x 300 batches (the paper's 80 x 2000 is `paper`).
   loss: huber
   channel_weights: equal_domain_combined_std
   domain_mix: {flat: 0.75, soft: 0.25}
   batch_size: 64
-  epochs: 10
+  epochs: 20
   batches_per_epoch: 300
   warmup_steps: 300
 selection:
