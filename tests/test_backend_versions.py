@@ -23,8 +23,8 @@ PINNED = {
     # plugin name: (backend module, version, sha256 of its source files)
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
-        "6",
-        "79922100968282c9107671afa1234f9fd54a21dcf2c2d55ed159f34c549ec9d1",
+        "7",
+        "8c51989e4ba27e0f30f44df3277a735407243ed03dfd25e1fddfefaddf9ace7a",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",

@@ -56,7 +56,7 @@ class VehicleBackend(Backend):
     """HMMWV-class 4WD vehicle in MuJoCo on flat, bumpy or SCM deformable-soil terrain."""
 
     regime_params = TerrainParams
-    version = "6"
+    version = "7"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG

@@ -46,7 +46,10 @@ class SoilParams:
     janosi_k: float = 0.01  # m
     elastic_k: float = 2e8  # Pa/m
     damping: float = 3e4  # Pa*s/m
-    grid: float = 0.05  # m
+    # Node spacing. Chrono's HMMWV demo uses 0.05 m; that puts 5 nodes along the 0.27 m contact of a
+    # rolling HMMWV wheel and the drawbar pull at 5 % slip half the Bekker-Wong-Janosi value
+    # (scripts/vehicle_tests.py drawbar); 0.025 m is within 10 % at every slip.
+    grid: float = 0.025  # m
 
 
 @dataclass
@@ -90,7 +93,8 @@ class SoilGrid:
         return slot
 
     def _tile(self, key: tuple[int, int]) -> np.ndarray:
-        return self.pool[self._slot(key)]
+        slot = self._slot(key)  # first: a new slot may grow (replace) the pool
+        return self.pool[slot]
 
     def gather(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Heights at integer nodes (i, j). Shape: like i."""

@@ -86,3 +86,16 @@ def test_a_footprint_across_four_tiles_leaves_the_same_ruts() -> None:
     assert Checked.calls == [1] * 6 and set(batched.tiles) == set(grid.tiles)
     for key, tile in grid.tiles.items():
         np.testing.assert_array_equal(batched.tiles[key], tile)
+
+
+def test_new_tiles_past_the_first_pool_are_read_and_written() -> None:
+    # Every ninth new tile grows the pool; a read or write that allocates it must use the grown one.
+    grid = SoilGrid(SoilParams())
+    for k in range(2 * len(grid.pool) + 1):
+        i, j = np.array([k * TILE + 3]), np.array([5])
+        assert grid.gather(i, j)[0] == 0.0
+        grid.scatter(np.array([k * TILE + 7]), j, np.array([-0.01 * (k + 1)]))
+    assert len(grid.tiles) == 17 and len(grid.pool) >= 17
+    assert [grid.tiles[(k, 0)][7, 5] for k in range(17)] == pytest.approx(
+        [-0.01 * (k + 1) for k in range(17)]
+    )

@@ -92,7 +92,8 @@ def test_soil_ruts_persist(soil_and_rigid: tuple[VehicleSim, np.ndarray, np.ndar
     sim, _, _ = soil_and_rigid
     assert sim.soil is not None
     # The start position, long left behind, still carries the rut of the settled wheels.
-    start = np.array([round(1.649 / 0.05)]), np.array([round(0.910 / 0.05)])
+    h = sim.soil.params.grid
+    start = np.array([round(1.649 / h)]), np.array([round(0.910 / h)])
     assert sim.soil.gather(*start)[0] < -0.02
     assert sim.soil.max_rut_depth() > 0.03
 
