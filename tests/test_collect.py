@@ -482,3 +482,25 @@ def test_render_errors_hint_only_at_their_cause(
     assert code == 2 and output.startswith(f"error: rendering failed ({cause}") and output.count("\n") == 1
     for known in (FRAMEBUFFER_HINT, GL_HINT):
         assert (known in output) == (known == hint), output
+
+
+def test_a_collection_worker_runs_episodes_without_loading_zarr(tmp_path: Path) -> None:
+    # Only the collecting process writes datasets; a worker importing zarr pays 0.4 s for nothing. The
+    # subprocess does what a spawned worker does: unpickle the job, initialise, run an episode.
+    import pickle
+
+    from abstractor.data.executor import CollectionJob
+
+    job = tmp_path / "job.pickle"
+    job.write_bytes(pickle.dumps(CollectionJob.of(load_spec(ROOT / "specs" / "hmmwv.yaml", "smoke"), 2)))
+    code = (
+        "import pickle, sys\n"
+        "job = pickle.loads(open(sys.argv[1], 'rb').read())\n"
+        "from abstractor.data.executor import _init_worker, _run_in_worker\n"
+        "_init_worker(job)\n"
+        "assert len(_run_in_worker((0, 'flat')).signals) > 2\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'zarr')[:3])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(job)], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"

@@ -25,14 +25,15 @@ import os
 import shutil
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import zarr
-from zarr.codecs import BloscCodec
-from zarr.storage import LocalStore
 
 from abstractor.errors import UsageError
+
+if TYPE_CHECKING:  # zarr is imported where it is used: collection workers never load it (0.4 s each)
+    import zarr
+    from zarr.codecs import BloscCodec
 
 FORMAT = "abstractor.dataset"
 FORMAT_VERSION = 1
@@ -81,10 +82,15 @@ def episode_name(episode_id: int) -> str:
 
 
 def _codec() -> BloscCodec:
+    from zarr.codecs import BloscCodec
+
     return BloscCodec(cname="zstd", clevel=5, shuffle="shuffle")
 
 
 def _open(path: Path) -> zarr.Group:
+    import zarr
+    from zarr.storage import LocalStore
+
     return zarr.open_group(store=LocalStore(path, read_only=True), mode="r", zarr_format=3)
 
 
@@ -126,6 +132,8 @@ def read_episode(
     Raises:
         UsageError: the group is unreadable or inconsistent.
     """
+    import zarr
+
     where = f"{path} is a corrupt dataset: episode {name}"
     try:
         group = _open(path / "episodes" / name)
@@ -175,6 +183,9 @@ class DatasetWriter:
         self.partial.mkdir(parents=True)
 
     def _group(self, name: str, attrs: dict[str, Any]) -> tuple[Path, zarr.Group]:
+        import zarr
+        from zarr.storage import LocalStore
+
         tmp = self.partial / name
         shutil.rmtree(tmp, ignore_errors=True)
         return tmp, zarr.create_group(store=LocalStore(tmp), attributes=attrs, zarr_format=3)

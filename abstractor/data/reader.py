@@ -5,15 +5,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import zarr
-from zarr.storage import LocalStore
 
 from abstractor.contracts.backend import Signal, SignalCatalog
 from abstractor.data.dataset import EpisodeRecord, episode_name, read_index, read_root
 from abstractor.errors import UsageError
+
+if TYPE_CHECKING:  # imported where used, as in `abstractor.data.dataset`
+    import zarr
 
 
 def catalog_from_attrs(signals: Sequence[dict[str, Any]]) -> SignalCatalog:
@@ -64,6 +65,9 @@ class Dataset:
             ) from None
         self.command_names: tuple[str, ...] = tuple(self.attrs["commands"])
         self.episodes: tuple[EpisodeRecord, ...] = tuple(read_index(self.path, self.attrs["episodes"]))
+        import zarr
+        from zarr.storage import LocalStore
+
         self._root = zarr.open_group(store=LocalStore(self.path, read_only=True), mode="r", zarr_format=3)
 
     @property
@@ -98,6 +102,8 @@ class Dataset:
         Returns:
             signals of shape (T, n_signals) and commands of shape (T, n_commands).
         """
+        import zarr
+
         record = self.episodes[episode_id]
         group = self._root[f"episodes/{episode_name(episode_id)}"]
         signals, commands = group["signals"], group["commands"]  # type: ignore[index]
