@@ -239,8 +239,25 @@ from abstractor.spec import load_spec
 from tests.fixtures.toy_plugins import CartParams
 from tests.test_collect import SlowCart
 reg.backends.add("toy.slow_cart", SlowCart, params=CartParams)
-collect(load_spec({spec!r}, "smoke", {overrides!r}), {runs!r}, workers=1)
+collect(load_spec({spec!r}, "smoke", {overrides!r}), {runs!r}, workers={workers})
 """
+
+
+def descendants(pid: int) -> set[int]:
+    """The live processes below `pid` (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
 
 
 @pytest.mark.usefixtures("test_backends")
@@ -249,7 +266,7 @@ def test_resume_after_kill_9(tmp_path: Path) -> None:
     spec = toy(*overrides)
     path = dataset_path(spec, tmp_path / "killed")
     script = KILLED_RUN.format(
-        root=str(ROOT), spec=str(TOY), overrides=overrides, runs=str(tmp_path / "killed")
+        root=str(ROOT), spec=str(TOY), overrides=overrides, runs=str(tmp_path / "killed"), workers=1
     )
     process = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT)
     try:
@@ -277,6 +294,31 @@ def test_resume_after_kill_9(tmp_path: Path) -> None:
     assert report.collected == 10 - len(left) and progress[0] == len(left) and progress[-1] == 10
     clean = collect(spec, tmp_path / "clean", workers=1)
     assert tree(report.path) == tree(clean.path)
+
+
+@pytest.mark.usefixtures("test_backends")
+def test_the_workers_of_a_killed_collection_end_with_it(tmp_path: Path) -> None:
+    overrides = ["backend.plugin=toy.slow_cart", "collection.episodes={smooth: 6, rough: 4}"]
+    path = dataset_path(toy(*overrides), tmp_path)
+    script = KILLED_RUN.format(
+        root=str(ROOT), spec=str(TOY), overrides=overrides, runs=str(tmp_path), workers=2
+    )
+    process = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and process.poll() is None:
+            if (path / "episodes").is_dir() and len(list((path / "episodes").iterdir())) >= 2:
+                break
+            time.sleep(0.005)
+        workers = descendants(process.pid)  # the forkserver and the two workers forked from it
+        os.kill(process.pid, signal.SIGKILL)
+    finally:
+        process.wait()
+    assert len(workers) >= 2
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(Path(f"/proc/{pid}").exists() for pid in workers):
+        time.sleep(0.1)
+    assert not [pid for pid in workers if Path(f"/proc/{pid}").exists()], "workers outlived the collection"
 
 
 def test_resume_after_interrupt_with_workers(tmp_path: Path) -> None:

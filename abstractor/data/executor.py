@@ -92,20 +92,39 @@ class SerialExecutor(Executor):
 _worker_runner: EpisodeRunner | None = None
 
 
-def _init_worker(job: CollectionJob) -> None:
+def _init_worker(job: CollectionJob, collector: int | None = None) -> None:
+    """Set up a worker of the collecting process `collector` (default: this worker's parent)."""
     global _worker_runner
     # Ctrl-C is the parent's to handle: it stops submitting and lets running episodes finish.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+    watched = os.getppid() if collector is None else collector
+    threading.Thread(target=_exit_with_parent, args=(watched,), daemon=True).start()
     reg.skip_entry_points()  # the job brings its backend and excitation: import those, not every plugin
     _worker_runner = job.runner()
 
 
-def _exit_with_parent(parent: int) -> None:
-    """End this worker when the collecting process dies (``kill -9``): nothing else would."""
-    while os.getppid() == parent:
+def _exit_with_parent(collector: int) -> None:
+    """End this worker when the collecting process dies (``kill -9``): nothing else would. A forked
+    worker's parent is the fork server, which lives as long as any worker does, so the collecting
+    process is watched by its pid, not through ``getppid``."""
+    while _alive(collector):
         time.sleep(0.5)
     os._exit(1)
+
+
+def _alive(pid: int) -> bool:
+    """Whether process `pid` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True  # no /proc (macOS): the signal test is all there is
+    return state not in ("Z", "X")
 
 
 def _run_in_worker(task: EpisodeTask) -> EpisodeResult:
@@ -116,13 +135,19 @@ def _run_in_worker(task: EpisodeTask) -> EpisodeResult:
 class ProcessExecutor(Executor):
     """Fans episodes out over local processes; each builds its own backend once.
 
+    With "forkserver" (the default) one server process imports the job's backend and excitation
+    modules (and the script, as a spawned worker would) once, and every worker is forked from it, so a
+    worker starts without its own second of imports: on 2 cores that CPU is the workers' (about 5 % of
+    a short collection). The server lives as long as this process and keeps the modules it imported
+    first; "spawn" starts every worker from scratch.
+
     Args:
         workers: Number of processes.
-        start_method: "spawn" or "forkserver" (never "fork": simulators and threads do not survive it).
+        start_method: "forkserver" or "spawn" (never "fork": simulators and threads do not survive it).
         in_flight: Tasks queued per worker; bounds the results held in memory.
     """
 
-    def __init__(self, workers: int, start_method: str = "spawn", in_flight: int = 2) -> None:
+    def __init__(self, workers: int, start_method: str = "forkserver", in_flight: int = 2) -> None:
         self.workers = workers
         self.start_method = start_method
         self.in_flight = in_flight
@@ -132,10 +157,13 @@ class ProcessExecutor(Executor):
         if problem is not None:
             raise CollectionError(problem)
         context = multiprocessing.get_context(self.start_method)
+        if self.start_method == "forkserver":  # takes effect when this process's server first starts
+            modules = {obj.__module__ for _, _, obj, _ in job.plugins} - {"__main__", "__mp_main__"}
+            context.set_forkserver_preload(["__main__", __name__, *sorted(modules)])
         pending = list(reversed(tasks))
         running: set[Future[EpisodeResult]] = set()
         with ProcessPoolExecutor(
-            self.workers, mp_context=context, initializer=_init_worker, initargs=(job,)
+            self.workers, mp_context=context, initializer=_init_worker, initargs=(job, os.getpid())
         ) as pool:
             try:
                 while pending or running:
