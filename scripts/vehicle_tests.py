@@ -16,7 +16,8 @@ closed forms named beside them; the real vehicle's figures are printed for compa
 - drawbar: one rigid wheel of the HMMWV's size under 6.5 kN rolling at 2 m/s over fresh SCM soil (the
   backend's soil model, `SoilGrid.wheel`, vertical equilibrium by a 120 kg hub) at slips 0.05-0.5:
   drawbar pull against Bekker-Wong-Janosi: thrust (b·L·c + W·tan φ)(1 − K/(i·L)(1 − e^(−i·L/K))),
-  compaction resistance b·k·z0^(n+1)/(n+1), L = √(D·z0), z0 Bekker's rolling sinkage.
+  compaction resistance b·k·z0^(n+1)/(n+1), L = √(D·z0), z0 Bekker's rolling sinkage. The backend's
+  2.5 cm grid is judged; slips 0.05 and 0.1 on Chrono's demo grid (5 cm) are printed beside it.
 - turn: lateral load transfer in a steady turn against m·a_y·h/track (and each axle's share).
 - braking: the front axle's load gain under full braking against m·a_x·h/wheelbase.
 - split_mu: one front tyre on a frictionless patch (its TMeasy friction scaled to 0; a lifted wheel
@@ -35,6 +36,7 @@ import argparse
 import json
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +45,7 @@ import numpy as np
 from plugins.vehicle.backend import CATALOG, TYRE, TerrainParams, VehicleParams, VehicleSim
 from plugins.vehicle.driveline import RAD_S_PER_RPM, Driveline, converter
 from plugins.vehicle.hmmwv import HMMWV, engine_torque
+from plugins.vehicle.soil import SoilGrid, SoilParams
 from plugins.vehicle.tyres import TyreContact, flat_ground
 
 DT = 0.02
@@ -179,16 +182,27 @@ def tyre_rig() -> list[Row]:
 
 
 def drawbar(load: float = 6500.0, speed: float = 2.0) -> list[Row]:
-    from plugins.vehicle.soil import SoilGrid, SoilParams
+    rows = _drawbar(SoilParams(), load, speed)
+    coarse = _drawbar(replace(SoilParams(), grid=0.05), load, speed, slips=(0.05, 0.1))
+    for row in coarse:  # why the backend's grid is finer than Chrono's demo: printed, not judged
+        row.update(
+            quantity=row["quantity"].replace("drawbar pull", "on Chrono's 5 cm grid:"), tolerance="printed"
+        )
+        row["pass"] = None
+    return rows + coarse
 
-    p, spec, dt, hub = SoilParams(), HMMWV(), 0.002, 120.0
+
+def _drawbar(
+    p: SoilParams, load: float, speed: float, slips: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3, 0.5)
+) -> list[Row]:
+    spec, dt, hub = HMMWV(), 0.002, 120.0
     radius, width = spec.tire_radius, spec.tire_width
     k, n = p.k_c / width + p.k_phi, p.n
     z0 = (3 * load / ((3 - n) * (p.k_c + width * p.k_phi) * math.sqrt(2 * radius))) ** (2 / (2 * n + 1))
     length = math.sqrt(2 * radius * z0)
     resistance = width * k * z0 ** (n + 1) / (n + 1)
     rows: list[Row] = []
-    for slip in (0.05, 0.1, 0.2, 0.3, 0.5):
+    for slip in slips:
         grid, height, climb, x = SoilGrid(p), radius - 0.03, 0.0, 0.0
         spin = speed / (radius * (1 - slip))
         pulls = []
