@@ -23,8 +23,8 @@ PINNED = {
     # plugin name: (backend module, version, sha256 of its source files)
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
-        "7",
-        "8c51989e4ba27e0f30f44df3277a735407243ed03dfd25e1fddfefaddf9ace7a",
+        "8",
+        "5cbc74237a2c21626a25fd9562778ed48e21639f96c5ec8656730d0457b220c5",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",

@@ -56,7 +56,7 @@ class VehicleBackend(Backend):
     """HMMWV-class 4WD vehicle in MuJoCo on flat, bumpy or SCM deformable-soil terrain."""
 
     regime_params = TerrainParams
-    version = "7"
+    version = "8"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG

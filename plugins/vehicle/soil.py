@@ -73,6 +73,9 @@ class SoilGrid:
         self.pool = np.zeros((8, TILE, TILE))
         """The allocated tiles; `slots` maps a tile's (i, j) to its index here."""
         self.slots: dict[tuple[int, int], int] = {}
+        self._key = b""
+        """`wheels`' last tile ranges (`_tile_key`) and their pool slots, reused while no wheel leaves them."""
+        self._slots = np.zeros((0, 2, 2), dtype=np.int64)
         p = params
         self.constants = np.array([
             p.grid, p.elastic_k, p.k_c, p.k_phi, p.n, p.damping, p.cohesion,
@@ -139,17 +142,21 @@ class SoilGrid:
                 deepest sinkage (raised), per wheel.
         """
         boxes = _boxes(kinematics[0], kinematics[1], radius, width, self.params.grid)
-        n = boxes.shape[0]
-        slots = np.full((n, 2, 2), -1, dtype=np.int64)
-        for k in range(n):
-            if boxes[k, 0, 0] > boxes[k, 1, 0]:  # no contact possible
-                continue
-            t0, t1 = boxes[k, 0] // TILE, boxes[k, 1] // TILE
+        key = _tile_key(boxes)
+        if key.tobytes() != self._key:  # a wheel crossed into other tiles (or the first call)
+            self._key, self._slots = key.tobytes(), self._tile_slots(key)
+        _wheels(self.pool, self._slots, boxes, kinematics, radius, width, self.constants, bodies, xfrc, force_sum,
+                normal_sum, sinkage_max)  # fmt: skip
+
+    def _tile_slots(self, key: np.ndarray) -> np.ndarray:
+        """The pool slot of each wheel's tiles (allocating new ones); -1 where a wheel has none."""
+        slots = np.full(key.shape, -1, dtype=np.int64)
+        for k in range(key.shape[0]):
+            t0, t1 = key[k, 0], key[k, 1]  # t1 < t0 where a wheel has no contact: no tiles
             for a in range(int(t1[0] - t0[0]) + 1):
                 for b in range(int(t1[1] - t0[1]) + 1):
                     slots[k, a, b] = self._slot((int(t0[0] + a), int(t0[1] + b)))
-        _wheels(self.pool, slots, boxes, kinematics, radius, width, self.constants, bodies, xfrc, force_sum,
-                normal_sum, sinkage_max)  # fmt: skip
+        return slots
 
     def wheel(
         self,
@@ -312,6 +319,20 @@ def _boxes(centres, axes, radius, width, h):
         _, _, box, _ = _geometry(centres[k], axes[k], bottom, radius, width, h)
         boxes[k] = box
     return boxes
+
+
+@numba.njit(cache=True)
+def _tile_key(boxes):
+    """Per wheel, the first and last tile (i, j) its footprint box touches; (0, 0) and (-1, -1) where
+    it has no box. Shape: (n, 2, 2)."""
+    key = np.empty_like(boxes)
+    for k in range(boxes.shape[0]):
+        if boxes[k, 0, 0] > boxes[k, 1, 0]:
+            key[k, 0, :] = 0
+            key[k, 1, :] = -1
+        else:
+            key[k] = boxes[k] // TILE
+    return key
 
 
 @numba.njit(cache=True)

@@ -48,9 +48,12 @@ class Checked(SoilGrid):
                 max(sinkage_before[k], want["sinkage"]), rel=1e-12, abs=1e-15
             )
             Checked.calls.append(int(want["normal"] > 0))
-        assert set(self.tiles) == set(twin.tiles)
-        for key, tile in twin.tiles.items():
-            np.testing.assert_allclose(self.tiles[key], tile, rtol=0, atol=1e-15)
+        # The compiled call allocates every tile its footprint's box touches, the formulas only those of
+        # the nodes under the wheel: a tile one side lacks must be untouched soil on the other.
+        mine, theirs, fresh = self.tiles, twin.tiles, np.zeros((TILE, TILE))
+        assert set(theirs) <= set(mine)
+        for key, tile in mine.items():
+            np.testing.assert_allclose(tile, theirs.get(key, fresh), rtol=0, atol=1e-15)
 
 
 def test_the_footprint_matches_the_formulas_on_a_soft_soil_run(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -99,3 +102,24 @@ def test_new_tiles_past_the_first_pool_are_read_and_written() -> None:
     assert [grid.tiles[(k, 0)][7, 5] for k in range(17)] == pytest.approx(
         [-0.01 * (k + 1) for k in range(17)]
     )
+
+
+def test_wheels_rolling_into_new_tiles_match_the_formulas() -> None:
+    # `wheels` keeps each wheel's tile slots while it stays in the same tiles; rolling over a border
+    # must pick up the new tile (the formulas' copy of the ruts is the judge, call by call).
+    h = SoilParams().grid
+    grid, xfrc = Checked(SoilParams()), np.zeros((3, 6))
+    axis = np.array([0.0, 1.0, 0.0])
+    Checked.calls.clear()
+    seen = []
+    for k in range(60):  # one wheel 2 cm a call from one tile well into the next, one held in the first
+        x = TILE * h - 0.6 + 0.02 * k
+        kinematics = np.array([
+            [[x, 1.0, 0.44], [1.5, 1.0, 0.44]], [axis, axis], [[2.0, 0.0, 0.0]] * 2, [[0.0, 4.6, 0.0]] * 2,
+        ])  # fmt: skip
+        grid.wheels(
+            kinematics, 0.47, 0.32, np.array([1, 2]), xfrc, np.zeros((2, 3)), np.zeros(2), np.zeros(2)
+        )
+        seen.append(len(grid.tiles))
+    assert len(Checked.calls) == 120 and all(Checked.calls)
+    assert seen[0] == 1 and seen[-1] == 2  # the first wheel crossed, the other stayed
