@@ -185,9 +185,9 @@ class ProcessExecutor(Executor):
 
 GUARD_HINT = (
     'a script that starts worker processes must run its pipeline calls under `if __name__ == "__main__":` '
-    "(each spawned worker imports the script again)"
+    "(worker processes, and the fork server collection workers start from, import the script again)"
 )
-"""What the error says when a spawned worker cannot start."""
+"""What the error says when a worker process cannot start."""
 
 
 def spawn_guard_problem() -> str | None:
