@@ -40,8 +40,13 @@ def collection_speedup(
 ) -> list[tuple[float, float]]:
     """(1-process, 2-process) wall times of the same collection (`profile` with only `episodes` flat
     episodes), `repeats` pairs run alternately."""
-    overrides = [f"collection.episodes={{flat: {episodes}}}"] if profile is None else []
-    spec = load_spec(spec_path, profile, [*overrides, f"collection.episodes.flat={episodes}"])
+    # The default profile's collection is replaced by flat episodes only; smoke keeps its few others.
+    override = (
+        f"collection.episodes={{flat: {episodes}}}"
+        if profile is None
+        else f"collection.episodes.flat={episodes}"
+    )
+    spec = load_spec(spec_path, profile, [override])
     pairs = []
     for _ in range(repeats):
         times = []
