@@ -132,11 +132,11 @@ def static() -> list[Row]:
     for k, c in ((0, "front"), (2, "rear")):
         load = soil.signals[f"wheel.{CORNERS[k]}.normal_force"]
         sinkage = soil.signals[f"wheel.{CORNERS[k]}.sinkage"]
-        target = static_sinkage(
+        sink_target = static_sinkage(
             load, spec.tire_radius, spec.tire_width, params.k_c / spec.tire_width + params.k_phi, params.n
         )
         out.append({"test": "static", "quantity": f"soil sinkage, {c} wheel at {load:.0f} N (m)", "measured": sinkage,
-                    "target": target, "tolerance": "10 %", "pass": abs(sinkage - target) <= 0.1 * target})  # fmt: skip
+                    "target": sink_target, "tolerance": "10 %", "pass": abs(sinkage - sink_target) <= 0.1 * sink_target})  # fmt: skip
     return out
 
 
