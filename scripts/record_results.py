@@ -33,6 +33,11 @@ The third form records the finished rounds of ``abstractor refine SPEC`` and of 
 per round its transfer summaries, the slice's err/dist before and after (``held_out``: on the slice's
 validation episodes), the Spearman calibration and the wall times. ``-o`` takes only the learner's
 seed, the one setting the trust loop's acceptance varies.
+
+    python scripts/record_results.py SPEC [-p PROFILE] --probe
+
+copies the ranking ``abstractor probe SPEC`` wrote for the spec's current NRD (``probe.json``, without
+each probe's sampled paths) to ``<out>/<spec name>/<profile>/probe.json`` with provenance.
 """
 
 from __future__ import annotations
@@ -387,6 +392,25 @@ def record_refine(spec_path: str, profile: str | None, overrides: list[str], run
     return list(files)
 
 
+def record_probe(spec_path: str, profile: str | None, runs: Path, out: Path, argv: list[str]) -> list[Path]:
+    """Copy `spec_path`'s ``abstractor probe`` ranking of its current NRD to ``<out>/<name>/<profile>/probe.json``."""
+    from abstractor.probe import probe_dir
+
+    spec = load_spec(spec_path, profile)
+    options = [spec_path, *(["-p", profile] if profile else [])]
+    source = probe_dir(spec, runs) / "probe.json"
+    if not source.is_file():
+        raise RecordError(f"{source} does not exist; run `abstractor probe {shlex.join(options)}` first")
+    data = _read(source)
+    if data.get("nrd") != train_key(spec):
+        raise RecordError(f"{source} probes NRD {data.get('nrd')}, not the current nrd-{train_key(spec)}")
+    data["probes"] = [_slim(p) for p in data["probes"]]
+    command = "abstractor probe " + shlex.join(options)
+    target = out / spec.name / profile_name(profile) / "probe.json"
+    write_all({target: {"provenance": provenance(spec, spec_path, profile, command, argv), **data}})
+    return [target]
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -403,6 +427,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--refine", action="store_true", help="record the spec's `abstractor refine` rounds (and --control's)"
     )
+    parser.add_argument(
+        "--probe", action="store_true", help="record `abstractor probe`'s ranking of the current NRD"
+    )
     parser.add_argument("-o", "--override", action="append", default=[],
                         help="with --refine: learner.params.seed=N (repeatable flag, one seed)")  # fmt: skip
     args = parser.parse_args(argv)
@@ -411,6 +438,8 @@ def main(argv: list[str] | None = None) -> int:
             raise RecordError("-o is only for --refine (learner.params.seed=N)")
         if args.refine:
             written = record_refine(args.spec, args.profile, args.override, args.runs, args.out, argv)
+        elif args.probe:
+            written = record_probe(args.spec, args.profile, args.runs, args.out, argv)
         elif args.evaluate is not None:
             written = record_evaluate(args.spec, args.profile, args.evaluate, args.out, argv)
         elif args.bench is not None:

@@ -565,6 +565,50 @@ def stage_times(results: Results) -> list[str]:
     return table(header, rows)
 
 
+PROBE_ROWS = 5
+"""Probes shown per recorded ranking, worst first."""
+
+
+def _presses(probe: dict[str, Any], *names: str) -> bool:
+    command = probe.get("command") or {}
+    return all(_finite(command.get(n)) and command[n] != 0 for n in names)
+
+
+def hmmwv_probe(results: Results) -> list[str]:
+    """Per profile with a recorded ``probe.json``: its worst probes (the NRD's position error after the
+    held command, the simulator's distance, their ratio, the ensemble's disagreement), then the rank of
+    the worst probe pressing throttle and braking together."""
+    rows: list[list[str]] = []
+    notes: list[str] = []
+    for path in sorted(
+        (results.root / "hmmwv").glob("*/probe.json"), key=lambda p: _rank(p.parent.name, PROFILES)
+    ):
+        profile, data = path.parent.name, json.loads(path.read_text())
+        probes = data.get("probes") or []
+        for probe in probes[:PROBE_ROWS]:
+            rows.append([profile, str(probe.get("rank")), str(probe.get("regime")), str(probe.get("start")),
+                         str(probe.get("label")), num(probe.get("position_error"), 2), num(probe.get("distance"), 2),
+                         num(probe.get("err_per_distance"), 2), num(probe.get("disagreement"))])  # fmt: skip
+        worst: dict[str, dict[str, Any]] = {}
+        for probe in probes:
+            if _presses(probe, "throttle", "braking"):
+                worst.setdefault(probe.get("start"), probe)
+        if worst:
+            notes.append(f"`{profile}` ({len(probes)} probes held {num(data.get('seconds'), 1)} s): the worst pressing "
+                         "throttle and braking together " + "; ".join(
+                             f"from {start}: rank {p.get('rank')} ({p.get('regime')}, {p.get('label')}: "
+                             f"{num(p.get('position_error'), 2)} m off after {num(p.get('distance'), 2)} m)"
+                             for start, p in worst.items()) + ".")  # fmt: skip
+    if not rows:
+        return [
+            "Not recorded yet: run `abstractor probe specs/hmmwv.yaml -p no_pedal_mix` then "
+            "`python scripts/record_results.py specs/hmmwv.yaml -p no_pedal_mix --probe`."
+        ]
+    header = ["profile", "rank", "regime", "start", "held command", "NRD position error (m)",
+              "simulator distance (m)", "error / distance", "disagreement"]  # fmt: skip
+    return _join(table(header, rows), notes)
+
+
 BLOCKS: dict[str, Callable[[Results], list[str]]] = {
     "hmmwv-transfer": hmmwv_transfer,
     "hmmwv-nrd": hmmwv_nrd,
@@ -573,6 +617,7 @@ BLOCKS: dict[str, Callable[[Results], list[str]]] = {
     "arm-transfer": arm_transfer,
     "arm-nrd": arm_nrd,
     "hmmwv-refine": hmmwv_refine,
+    "hmmwv-probe": hmmwv_probe,
     "throughput": throughput,
     "stage-times": stage_times,
 }

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from types import ModuleType
 
 # Headless rendering: MuJoCo fixes its GL backend at first import, which may happen in any test module.
 if not os.environ.get("DISPLAY"):
@@ -15,6 +17,17 @@ import pytest
 import tests.fixtures.toy_plugins  # noqa: F401  (registers toy.* plugins)
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def script(name: str) -> ModuleType:
+    """``scripts/<name>.py`` imported as a module."""
+    found = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    assert found is not None and found.loader is not None
+    module = importlib.util.module_from_spec(found)
+    found.loader.exec_module(module)
+    return module
+
+
 SPECS = Path(__file__).resolve().parent / "specs"
 
 

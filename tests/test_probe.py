@@ -16,7 +16,7 @@ from abstractor.data import dataset_path
 from abstractor.dynamics.train import train_dir
 from abstractor.probe import action_levels, battery, probe_dir
 from abstractor.spec import load_spec
-from tests.conftest import ROOT
+from tests.conftest import ROOT, script
 
 SPEC = ROOT / "specs" / "hmmwv.yaml"
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -149,3 +149,41 @@ def test_another_training_directory_is_probed_into_its_own_folder(probed: dict[s
     assert result.output.strip().splitlines() == [
         f"error: {nrd} is not a finished NRD training directory (it has no selection.json)"
     ]
+
+
+def test_the_ranking_is_recorded_without_paths_and_tabled(
+    probed: dict[str, Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    record, tables = script("record_results"), script("results_tables")
+    monkeypatch.chdir(ROOT)
+    runs, out = probed["dir"].parent.parent, tmp_path / "results"
+    source = probed["dir"] / "probe.json"  # where `abstractor probe` writes it without --json
+    shutil.copy(probed["json"], source)
+    assert (
+        record.main(["specs/hmmwv.yaml", "-p", "smoke", "--probe", "--runs", str(runs), "--out", str(out)])
+        == 0
+    )
+    saved = json.loads((out / "hmmwv" / "smoke" / "probe.json").read_text())
+    assert saved["provenance"]["command"] == "abstractor probe specs/hmmwv.yaml -p smoke"
+    assert [p["label"] for p in saved["probes"]] == [p["label"] for p in probed["data"]["probes"]]
+    assert all("path_sim" not in p and "path_nrd" not in p for p in saved["probes"])
+    lines = tables.hmmwv_probe(tables.Results(out, ["smoke"]))
+    rows = [line for line in lines if line.startswith("| smoke |")]
+    assert [row.split(" | ")[1] for row in rows] == ["1", "2", "3", "4", "5"]
+    both = [p for p in saved["probes"] if p["command"].get("throttle") and p["command"].get("braking")]
+    rest = next(p for p in both if p["start"] == "rest")
+    assert f"from rest: rank {rest['rank']} (flat, {rest['label']}: " in lines[-1]
+    # A ranking of another NRD is refused and nothing is written.
+    kept = source.read_text()
+    source.write_text(json.dumps({**json.loads(kept), "nrd": "0000000000000000"}))
+    try:
+        other = tmp_path / "other"
+        assert (
+            record.main(
+                ["specs/hmmwv.yaml", "-p", "smoke", "--probe", "--runs", str(runs), "--out", str(other)]
+            )
+            == 1
+        )
+        assert not other.exists()
+    finally:
+        source.unlink()

@@ -3,13 +3,11 @@ repository's own README.md against its results/ (what CI guards)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 from typer.testing import CliRunner
@@ -17,22 +15,15 @@ from typer.testing import CliRunner
 from abstractor.cli.main import app
 from abstractor.pipeline import stage_dirs
 from abstractor.spec import load_spec
+from tests.conftest import script
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = "specs/hmmwv.yaml"
 BLOCKS = ("hmmwv-transfer", "hmmwv-nrd", "tracked-transfer", "throughput", "stage-times")
 
 
-def _script(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-record = _script("record_results")
-tables = _script("results_tables")
+record = script("record_results")
+tables = script("results_tables")
 
 
 @pytest.fixture
