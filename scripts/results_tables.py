@@ -498,7 +498,7 @@ def arm_transfer(results: Results) -> list[str]:
 
 def throughput(results: Results) -> list[str]:
     paper = _get(results.paper, "throughput") or {}
-    nrd_rows, pass_rows, sim_rows, missing = [], [], [], []
+    nrd_rows, pass_rows, sim_rows, members_rows, missing = [], [], [], [], []
     for spec in SPECS:
         bench = results.bench(spec)
         if bench is None:
@@ -516,6 +516,13 @@ def throughput(results: Results) -> list[str]:
             big(_get(paper, "nrd_dynamics_steps_per_s", spec)),
             count(_get(paper, "nrd_envs", spec)),
         ])  # fmt: skip
+        members = bench.get("ensemble") or {}
+        if members:
+            members_rows.append([
+                spec, count(members.get("members")), count(_get(members, "single", "num_envs")),
+                big(_get(members, "single", "dynamics_steps_per_s")), big(_get(members, "ensemble", "dynamics_steps_per_s")),
+                num(members.get("ratio")), num(members.get("ratio_to_ideal"), 2),
+            ])  # fmt: skip
         modes = {(r.get("context"), r.get("batch"), r.get("mode")): r for r in bench.get("passes") or []}
         for context, batch in sorted({(c, b) for c, b, _ in modes}):
             stream, recompute = (
@@ -546,7 +553,10 @@ def throughput(results: Results) -> list[str]:
                  "paper Chrono steps/s", "paper real-time factor"], sim_rows) if sim_rows else []  # fmt: skip
     passes = table(["spec", "context", "batch", "streaming passes/s", "recompute passes/s", "speed-up",
                     "streaming % of matmul peak"], pass_rows) if pass_rows else []  # fmt: skip
-    return _join(nrd, passes, sim, missing)
+    ensemble = table(["spec", "ensemble members", "envs", "one model: NRD dynamics steps/s",
+                      "ensemble: NRD dynamics steps/s", "ensemble / one model", "× the ideal 1/members"],
+                     members_rows) if members_rows else []  # fmt: skip
+    return _join(nrd, passes, sim, ensemble, missing)
 
 
 def stage_times(results: Results) -> list[str]:

@@ -175,6 +175,9 @@ def test_a_bench_is_recorded_and_rendered(runs: Path, recorded: Path, tmp_path: 
     )
     assert body.startswith("| spec | profile | device | matmul peak (GFLOP/s) |")
     assert "| hmmwv | smoke | cpu" in body and "| hmmwv | flat |" in body and "175,000" in body
+    members = saved["ensemble"]
+    ensemble = f"| hmmwv | 5 | 8 | {members['single']['dynamics_steps_per_s']:,.0f} | "
+    assert ensemble + f"{members['ensemble']['dynamics_steps_per_s']:,.0f} | {members['ratio']:.3f} |" in body
 
 
 def test_repository_readme_matches_its_results() -> None:
