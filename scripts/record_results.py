@@ -2,6 +2,7 @@
 
     python scripts/record_results.py SPEC [-p PROFILE] [--runs DIR] [--out results]
     python scripts/record_results.py SPEC [-p PROFILE] --bench BENCH_JSON [--out results]
+    python scripts/record_results.py SPEC [-p PROFILE] --evaluate EVAL_JSON | --refine | --probe
 
 The first form writes ``<out>/<spec name>/<profile>/`` ("default" without ``-p``):
 
@@ -402,10 +403,22 @@ def record_probe(spec_path: str, profile: str | None, runs: Path, out: Path, arg
     if not source.is_file():
         raise RecordError(f"{source} does not exist; run `abstractor probe {shlex.join(options)}` first")
     data = _read(source)
-    if data.get("nrd") != train_key(spec):
-        raise RecordError(f"{source} probes NRD {data.get('nrd')}, not the current nrd-{train_key(spec)}")
-    data["probes"] = [_slim(p) for p in data["probes"]]
-    command = "abstractor probe " + shlex.join(options)
+    key = train_key(spec)
+    if Path(str(data.get("checkpoint", ""))).parent.name != f"nrd-{key}":
+        raise RecordError(
+            f"{source} probes {data.get('checkpoint')}, not the current NRD nrd-{key} of {spec_path}"
+        )
+    if not isinstance(data.get("probes"), list) or not isinstance(data.get("starts"), dict):
+        raise RecordError(
+            f"{source} holds no probe ranking; run `abstractor probe {shlex.join(options)}` again"
+        )
+    data["probes"] = [
+        {k: v for k, v in p.items() if k not in ("path_sim", "path_nrd")} for p in data["probes"]
+    ]
+    # The settings the ranking was made with, so that the command reproduces it.
+    settings = ["--seconds", f"{data.get('seconds'):g}", "--levels", str(data.get("levels"))]
+    settings += [x for regime in data["starts"] for x in ("--regime", regime)]
+    command = "abstractor probe " + shlex.join([*options, *settings])
     target = out / spec.name / profile_name(profile) / "probe.json"
     write_all({target: {"provenance": provenance(spec, spec_path, profile, command, argv), **data}})
     return [target]

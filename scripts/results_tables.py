@@ -587,18 +587,19 @@ def _presses(probe: dict[str, Any], *names: str) -> bool:
 def hmmwv_probe(results: Results) -> list[str]:
     """Per profile with a recorded ``probe.json``: its worst probes (the NRD's position error after the
     held command, the simulator's distance, their ratio, the ensemble's disagreement), then the rank of
-    the worst probe pressing throttle and braking together."""
+    the worst probe pressing throttle and braking together from each start. Every recorded profile is
+    shown (a probe's profile, e.g. ``no_pedal_mix``, need not be one of the README's), `results.profiles`
+    first."""
     rows: list[list[str]] = []
     notes: list[str] = []
-    for path in sorted(
-        (results.root / "hmmwv").glob("*/probe.json"), key=lambda p: _rank(p.parent.name, PROFILES)
-    ):
-        profile, data = path.parent.name, json.loads(path.read_text())
+    found = sorted(path.parent.name for path in (results.root / "hmmwv").glob("*/probe.json"))
+    for profile in sorted(found, key=lambda name: _rank(name, results.profiles)):
+        data = results.run("hmmwv", profile, "probe") or {}
         probes = data.get("probes") or []
         for probe in probes[:PROBE_ROWS]:
             rows.append([profile, str(probe.get("rank")), str(probe.get("regime")), str(probe.get("start")),
                          str(probe.get("label")), num(probe.get("position_error"), 2), num(probe.get("distance"), 2),
-                         num(probe.get("err_per_distance"), 2), num(probe.get("disagreement"))])  # fmt: skip
+                         pct(probe.get("err_per_distance")), num(probe.get("disagreement"))])  # fmt: skip
         worst: dict[str, dict[str, Any]] = {}
         for probe in probes:
             if _presses(probe, "throttle", "braking"):
@@ -611,11 +612,11 @@ def hmmwv_probe(results: Results) -> list[str]:
                              for start, p in worst.items()) + ".")  # fmt: skip
     if not rows:
         return [
-            "Not recorded yet: run `abstractor probe specs/hmmwv.yaml -p no_pedal_mix` then "
-            "`python scripts/record_results.py specs/hmmwv.yaml -p no_pedal_mix --probe`."
+            f"Not recorded yet: run `abstractor probe {SPECS['hmmwv']} -p no_pedal_mix` then "
+            f"`python scripts/record_results.py {SPECS['hmmwv']} -p no_pedal_mix --probe`."
         ]
     header = ["profile", "rank", "regime", "start", "held command", "NRD position error (m)",
-              "simulator distance (m)", "error / distance", "disagreement"]  # fmt: skip
+              "simulator distance (m)", "err/dist", "disagreement"]  # fmt: skip
     return _join(table(header, rows), notes)
 
 

@@ -152,38 +152,47 @@ def test_another_training_directory_is_probed_into_its_own_folder(probed: dict[s
 
 
 def test_the_ranking_is_recorded_without_paths_and_tabled(
-    probed: dict[str, Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    probed: dict[str, Any],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     record, tables = script("record_results"), script("results_tables")
     monkeypatch.chdir(ROOT)
-    runs, out = probed["dir"].parent.parent, tmp_path / "results"
-    source = probed["dir"] / "probe.json"  # where `abstractor probe` writes it without --json
+    runs = tmp_path / "runs"  # a copy: the module's probe folder stays as the other tests expect it
+    shutil.copytree(probed["dir"].parent.parent, runs)
+    source = probe_dir(load_spec(SPEC, "smoke"), runs) / "probe.json"  # where it goes without --json
     shutil.copy(probed["json"], source)
-    assert (
-        record.main(["specs/hmmwv.yaml", "-p", "smoke", "--probe", "--runs", str(runs), "--out", str(out)])
-        == 0
-    )
+
+    def record_into(out: Path) -> int:
+        return int(
+            record.main(
+                ["specs/hmmwv.yaml", "-p", "smoke", "--probe", "--runs", str(runs), "--out", str(out)]
+            )
+        )
+
+    out = tmp_path / "results"
+    assert record_into(out) == 0
     saved = json.loads((out / "hmmwv" / "smoke" / "probe.json").read_text())
-    assert saved["provenance"]["command"] == "abstractor probe specs/hmmwv.yaml -p smoke"
+    assert saved["provenance"]["command"] == (
+        "abstractor probe specs/hmmwv.yaml -p smoke --seconds 0.5 --levels 1 --regime flat"
+    )
     assert [p["label"] for p in saved["probes"]] == [p["label"] for p in probed["data"]["probes"]]
     assert all("path_sim" not in p and "path_nrd" not in p for p in saved["probes"])
     lines = tables.hmmwv_probe(tables.Results(out, ["smoke"]))
     rows = [line for line in lines if line.startswith("| smoke |")]
     assert [row.split(" | ")[1] for row in rows] == ["1", "2", "3", "4", "5"]
-    both = [p for p in saved["probes"] if p["command"].get("throttle") and p["command"].get("braking")]
-    rest = next(p for p in both if p["start"] == "rest")
+    rest = next(
+        p for p in saved["probes"] if tables._presses(p, "throttle", "braking") and p["start"] == "rest"
+    )
     assert f"from rest: rank {rest['rank']} (flat, {rest['label']}: " in lines[-1]
-    # A ranking of another NRD is refused and nothing is written.
-    kept = source.read_text()
-    source.write_text(json.dumps({**json.loads(kept), "nrd": "0000000000000000"}))
-    try:
-        other = tmp_path / "other"
-        assert (
-            record.main(
-                ["specs/hmmwv.yaml", "-p", "smoke", "--probe", "--runs", str(runs), "--out", str(other)]
-            )
-            == 1
-        )
-        assert not other.exists()
-    finally:
-        source.unlink()
+    # A ranking of another training directory (`--nrd`) is refused in one sentence; nothing is written.
+    capsys.readouterr()
+    data = json.loads(source.read_text())
+    source.write_text(
+        json.dumps({**data, "checkpoint": "runs/hmmwv/refine-x/round-1/nrd/epoch-0001.safetensors"})
+    )
+    assert record_into(tmp_path / "other") == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("record_results: ") and "not the current NRD nrd-" in err and "\n" not in err
+    assert not (tmp_path / "other").exists()

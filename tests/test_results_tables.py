@@ -15,9 +15,8 @@ from typer.testing import CliRunner
 from abstractor.cli.main import app
 from abstractor.pipeline import stage_dirs
 from abstractor.spec import load_spec
-from tests.conftest import script
+from tests.conftest import ROOT, script
 
-ROOT = Path(__file__).resolve().parents[1]
 SPEC = "specs/hmmwv.yaml"
 BLOCKS = ("hmmwv-transfer", "hmmwv-nrd", "tracked-transfer", "throughput", "stage-times")
 
@@ -175,9 +174,11 @@ def test_a_bench_is_recorded_and_rendered(runs: Path, recorded: Path, tmp_path: 
     )
     assert body.startswith("| spec | profile | device | matmul peak (GFLOP/s) |")
     assert "| hmmwv | smoke | cpu" in body and "| hmmwv | flat |" in body and "175,000" in body
-    members = saved["ensemble"]
-    ensemble = f"| hmmwv | 5 | 8 | {members['single']['dynamics_steps_per_s']:,.0f} | "
-    assert ensemble + f"{members['ensemble']['dynamics_steps_per_s']:,.0f} | {members['ratio']:.3f} |" in body
+    m = saved["ensemble"]
+    assert (
+        f"| hmmwv | {m['members']} | 8 | {m['single']['dynamics_steps_per_s']:,.0f} | "
+        f"{m['ensemble']['dynamics_steps_per_s']:,.0f} | {m['ratio']:.3f} | {m['ratio_to_ideal']:.2f} |"
+    ) in body
 
 
 def test_repository_readme_matches_its_results() -> None:
