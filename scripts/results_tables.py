@@ -248,7 +248,7 @@ def hmmwv_refine(results: Results) -> list[str]:
                 for record in (recorded.get(name) or {}).get("rounds", []):
                     if record["round"] == 0 and name == "control" and "refine" in recorded:
                         continue  # the refine run's round 0 is the same base
-                    summary = next(iter(record["transfer"].values()), {})
+                    summary: dict[str, Any] = next(iter(record["transfer"].values()), {})
                     names = names or regimes(summary)
                     run = "base" if record["round"] == 0 else name
                     wall = record.get("wall_s")
@@ -371,7 +371,7 @@ def _evaluate_rows(
     rows = []
     for profile in results.profiles:
         data = results.run(spec, profile, "evaluate") or {}
-        own = next(iter((data.get("results") or {}).values()), {})
+        own: dict[str, Any] = next(iter((data.get("results") or {}).values()), {})
         match = re.search(r"epoch-(\d+)", str(data.get("checkpoint", "")))
         epoch = f"{int(match[1]) + 1} (evaluated)" if match else DASH
         for regime in regimes(own):
@@ -396,7 +396,7 @@ def one_step_lines(results: Results, spec: str, paper_m: float | None = None) ->
     lines = []
     for profile in results.profiles:
         data = results.run(spec, profile, "evaluate")
-        own = next(
+        own: dict[str, Any] = next(
             iter(((data or {}).get("results") or {}).values()), {}
         )  # the spec's own evaluation episodes
         values = {
@@ -406,7 +406,7 @@ def one_step_lines(results: Results, spec: str, paper_m: float | None = None) ->
         }
         if values:
             shown = ", ".join(f"{r} {1000 * v:.2f} mm" for r, v in values.items())
-            paper = f" (paper: {1000 * paper_m:.1f} mm)" if _finite(paper_m) else ""
+            paper = f" (paper: {1000 * paper_m:.1f} mm)" if paper_m is not None and _finite(paper_m) else ""
             lines.append(
                 f"One-step end-effector RMSE, teacher-forced on the spec's evaluation episodes ({profile}): {shown}{paper}."
             )
