@@ -23,18 +23,18 @@ PINNED = {
     # plugin name: (backend module, version, sha256 of its source files)
     "mujoco.vehicle": (
         "plugins/vehicle/backend.py",
-        "8",
-        "5cbc74237a2c21626a25fd9562778ed48e21639f96c5ec8656730d0457b220c5",
+        "9",
+        "2e83ab52fc0959d5db5877887019d092a8895813a045889eae4b8295213432c0",
     ),
     "mujoco.tracked": (
         "plugins/tracked/backend.py",
-        "5",
-        "20841afa80a91b371d30a887aaeb2806a18bca172d918c8f1d795c97a732adda",
+        "6",
+        "2499f2f752a4989cce1446f36d285e54cefbcd20da9530209d4f0590b050993d",
     ),
     "reacher.mujoco": (
         "examples/reacher/abstractor_reacher/backend.py",
-        "4",
-        "06663ac557939a0919a97e8d23a1f30f934b973e71b0903d58d105efb7a171a3",
+        "5",
+        "861f4cf4af6280affadb6b4e65a7fcac0ec42ba75fc9cf57747299df52cc2fec",
     ),
 }
 """Update a row together with the backend's `version` whenever its source changes."""

@@ -230,11 +230,15 @@ class MujocoSimulation(Simulation, abc.ABC):
         """Hold the clipped `command` for `sample_dt` (one `_substep` per physics step); the step's status."""
         self.command = np.clip(np.asarray(command, dtype=np.float64), self.command_low, self.command_high)
         self._clear()
-        for _ in range(self.substeps):
-            self._substep(self.command, powered=True)
+        self._substeps(self.command)
         if self.forward_after_step:
             self.mj.mj_forward(self.model, self.data)
         return self._status()
+
+    def _substeps(self, command: np.ndarray) -> None:
+        """The sample's powered physics steps: one `_substep` each (a backend may run them in one call)."""
+        for _ in range(self.substeps):
+            self._substep(command, powered=True)
 
     def _status(self) -> StepInfo:
         bad = state_status(self.watch, self.data, self.max_qvel)

@@ -32,7 +32,7 @@ class TrackedBackend(Backend):
     (`plugins.tracked.drive`) or a `ReachSim` (`plugins.tracked.reach`) per regime mode."""
 
     regime_params = TrackedRegime
-    version = "5"
+    version = "6"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG

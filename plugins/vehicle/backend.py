@@ -56,7 +56,7 @@ class VehicleBackend(Backend):
     """HMMWV-class 4WD vehicle in MuJoCo on flat, bumpy or SCM deformable-soil terrain."""
 
     regime_params = TerrainParams
-    version = "8"
+    version = "9"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG
@@ -148,6 +148,9 @@ class VehicleSim(MujocoSimulation):
         self.soil: SoilGrid | None = None
         self.command = np.zeros(3)
         self.wheel_torque = np.zeros(4)
+        self.gear_armature = np.array(
+            [self.driveline.lumped_inertias(g)[2] for g in range(len(self.driveline.data.gear_ratios))]
+        )
         self._clear()
 
     def _ids(self) -> None:
@@ -245,6 +248,13 @@ class VehicleSim(MujocoSimulation):
             self._soil_forces(*self.kinematics)
         self.force_count += 1
         self.mj.mj_step2(m, d)
+
+    def _substeps(self, command: np.ndarray) -> None:
+        if self.compiled and self.soil is None and (steps := substep.MUJOCO_STEPS) is not None:
+            substep.rigid_steps(self.substeps, *substep.rigid_step_args(self, steps, command))
+            self.force_count += self.substeps
+        else:
+            super()._substeps(command)
 
     def _soil_forces(
         self, centres: np.ndarray, axes: np.ndarray, linvel: np.ndarray, angvel: np.ndarray

@@ -48,12 +48,16 @@ step's speeds, applied unchanged to the crank and (through the gears) to the whe
 speed is advanced, as MuJoCo advances the wheels under the same torques.
 
 Lifted wheel. Because the open differentials force equal torque on all four wheels, a wheel with
-almost no load torque reacts T_wheel only with its own inertia (wheel, axle and the shafts it drives),
-so it accelerates; its spin raises the mean wheel speed, hence the turbine speed, hence SR, and the
-converter's torque falls towards what that wheel can react: its inertia torque while it spins up,
-its drag once it spins steadily (near 4 g c times the crank speed: about 175 rad/s in 3rd). The
-loaded wheels receive that same small torque, so the vehicle barely accelerates. The old model gave
-T/4 too but had no engine or converter dynamics and multiplied torque at idle, not at stall.
+almost no load torque reacts T_wheel only with its inertia (wheel and axle shaft, J_w = 7.7 kg*m², and
+its share of the box it drives), so it accelerates; its spin raises the mean wheel speed, hence the
+turbine speed, hence SR, and the converter's torque falls towards what that wheel can react: its
+inertia torque while it spins up, its drag once it spins steadily (near 4 g c times the crank speed:
+about 44 rad/s in 1st, 175 in 3rd). The loaded wheels receive that same torque, which is not small
+while the free wheel spins up: by M_d above, the three of them push the vehicle with
+(3 J_w + J_box/2)·dω/dt / r, so it gains about (3 J_w + J_box/2)·Δω / (r·m), roughly 1 m/s by the time
+the free wheel reaches 1st gear's 44 rad/s and 2-3 m/s once its spin has shifted the gearbox up.
+The old model gave T/4 too but had no engine or converter dynamics and multiplied torque at idle,
+not at stall.
 """
 
 from __future__ import annotations

@@ -74,7 +74,7 @@ class SoilGrid:
         """The allocated tiles; `slots` maps a tile's (i, j) to its index here."""
         self.slots: dict[tuple[int, int], int] = {}
         self._key = b""
-        """`wheels`' last tile ranges (`_tile_key`) and their pool slots, reused while no wheel leaves them."""
+        """`wheels`' last tile ranges (`_boxes`) and their pool slots, reused while no wheel leaves them."""
         self._slots = np.zeros((0, 2, 2), dtype=np.int64)
         p = params
         self.constants = np.array([
@@ -141,10 +141,9 @@ class SoilGrid:
             force_sum, normal_sum, sinkage_max: The sample's force and normal-force sums (grown) and
                 deepest sinkage (raised), per wheel.
         """
-        boxes = _boxes(kinematics[0], kinematics[1], radius, width, self.params.grid)
-        key = _tile_key(boxes)
-        if key.tobytes() != self._key:  # a wheel crossed into other tiles (or the first call)
-            self._key, self._slots = key.tobytes(), self._tile_slots(key)
+        boxes, key = _boxes(kinematics[0], kinematics[1], radius, width, self.params.grid)
+        if (tiles := key.tobytes()) != self._key:  # a wheel crossed into other tiles (or the first call)
+            self._key, self._slots = tiles, self._tile_slots(key)
         _wheels(self.pool, self._slots, boxes, kinematics, radius, width, self.constants, bodies, xfrc, force_sum,
                 normal_sum, sinkage_max)  # fmt: skip
 
@@ -308,31 +307,24 @@ def _footprint(
 @numba.njit(cache=True)
 def _boxes(centres, axes, radius, width, h):
     """Per wheel, the grid box of its footprint ([[i0, j0], [i1, j1]]; i0 > i1 where the wheel is above
-    the undisturbed level, as `SoilGrid.wheel` skips it). Shape: (n, 2, 2)."""
+    the undisturbed level, as `SoilGrid.wheel` skips it) and the first and last tile (i, j) that box
+    touches ((0, 0) and (-1, -1) where it has none). Shapes: (n, 2, 2) each."""
     n = centres.shape[0]
     boxes = np.empty((n, 2, 2), dtype=np.int64)
+    key = np.empty((n, 2, 2), dtype=np.int64)
     for k in range(n):
         bottom = centres[k, 2] - radius
         if bottom > 0.005:
             boxes[k, 0, 0], boxes[k, 1, 0] = 1, 0
-            continue
-        _, _, box, _ = _geometry(centres[k], axes[k], bottom, radius, width, h)
-        boxes[k] = box
-    return boxes
-
-
-@numba.njit(cache=True)
-def _tile_key(boxes):
-    """Per wheel, the first and last tile (i, j) its footprint box touches; (0, 0) and (-1, -1) where
-    it has no box. Shape: (n, 2, 2)."""
-    key = np.empty_like(boxes)
-    for k in range(boxes.shape[0]):
+        else:
+            _, _, box, _ = _geometry(centres[k], axes[k], bottom, radius, width, h)
+            boxes[k] = box
         if boxes[k, 0, 0] > boxes[k, 1, 0]:
             key[k, 0, :] = 0
             key[k, 1, :] = -1
         else:
             key[k] = boxes[k] // TILE
-    return key
+    return boxes, key
 
 
 @numba.njit(cache=True)

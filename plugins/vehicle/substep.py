@@ -6,11 +6,17 @@ after it (each wheel's centre, spin axis and velocities, as ``mj_objectVelocity(
 them, and, on rigid ground, the TMeasy forces of `plugins.vehicle.tyres`, written into
 ``xfrc_applied``): one compiled call on each side of `mj_step1`. They write MuJoCo's arrays in place and do what the plain-numpy step of
 `VehicleSim` (kept as `VehicleSim.compiled = False`, the tests' reference) does, in the same order.
+On rigid ground `rigid_steps` runs a whole sample's physics steps in one compiled call, MuJoCo's
+`mj_step1` and `mj_step2` included (called through ctypes on the library the `mujoco` package
+loaded): the same operations in the same order, so the same numbers, without one Python round trip
+per physics step.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
+from pathlib import Path
 from typing import Any
 
 import numba
@@ -127,6 +133,61 @@ def after_step1(
         normal_sum[k] += fz[k]
         xe[k], ye[k], deflection[k] = xo[k], yo[k], d[k]
         slip[k, 0], slip[k, 1] = s[k, 0], s[k, 1]
+
+
+@numba.njit(cache=True)
+def rigid_steps(
+    n, step1, step2, model, data, command, steer, state, tables, lengths, shafts, qpos, qvel, ctrl, qfrc, xfrc,
+    frictionloss, index, constants, susp_ref, k3, omega, wheel_torque, armature, mean_shaft, gear_armature,
+    xpos, xmat, xipos, cvel, subtree_com, rootid, wheels, kinematics, mu, table, xe, ye, deflection, slip,
+    ground, heights, force_sum, normal_sum,
+):  # fmt: skip
+    """`n` powered physics steps on rigid ground in one call: `controls`, the engaged gear's armature on
+    the mean shaft when it shifted, MuJoCo's `mj_step1` (`step1`, a ctypes function of the model and
+    data addresses), `after_step1`, `mj_step2`: the per-step sequence of `VehicleSim._substep`."""
+    for _ in range(n):
+        if controls(command, True, steer, state, tables, lengths, shafts, qpos, qvel, ctrl, qfrc, xfrc,
+                    frictionloss, index, constants, susp_ref, k3, omega, wheel_torque):  # fmt: skip
+            armature[mean_shaft] = gear_armature[int(state[0])]
+        step1(model, data)
+        after_step1(xpos, xmat, xipos, cvel, subtree_com, rootid, wheels, kinematics, True, omega, mu, table,
+                    xe, ye, deflection, slip, ground, heights, xfrc, force_sum, normal_sum)  # fmt: skip
+        step2(model, data)
+
+
+def mujoco_steps() -> tuple[Any, Any] | None:
+    """MuJoCo's `mj_step1` and `mj_step2` as ctypes functions of (model, data) addresses, from the
+    library the `mujoco` package loaded; None where it cannot be found (then the steps stay in Python)."""
+    import mujoco
+
+    found = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so*"))
+    if not found:
+        return None
+    library = ctypes.CDLL(str(found[-1]))
+    functions = []
+    for name in ("mj_step1", "mj_step2"):
+        function = getattr(library, name)
+        function.argtypes, function.restype = [ctypes.c_uint64, ctypes.c_uint64], None
+        functions.append(function)
+    return functions[0], functions[1]
+
+
+MUJOCO_STEPS = mujoco_steps()
+
+
+def rigid_step_args(sim: Any, steps: tuple[Any, Any], command: np.ndarray) -> tuple[Any, ...]:
+    """`rigid_steps`' arguments after `n` for a `plugins.vehicle.backend.VehicleSim` `sim` (looked up
+    per call: the tyres' and driveline's arrays are replaced on reset)."""
+    line, tyres, v = sim.driveline, sim.tyres, sim.views
+    return (
+        *steps, sim.model._address, sim.data._address, command, sim.steer, line.state, line.tables,
+        line.lengths, line.constants, v.qpos, v.qvel, v.ctrl, v.qfrc_applied, v.xfrc_applied,
+        v.dof_frictionloss, sim.kernel_index, sim.kernel_constants, sim.susp_ref, sim.k3, sim.omega,
+        sim.wheel_torque, sim.model.dof_armature, sim.mean_shaft, sim.gear_armature, v.xpos, v.xmat, v.xipos,
+        v.cvel, v.subtree_com, v.body_rootid, sim.kernel_wheels, sim.kinematics, sim.mu_scale, tyres.table,
+        tyres.xe, tyres.ye, tyres.deflection, tyres.slip, sim.kernel_ground, tyres.ground.heights,
+        sim.force_sum, sim.normal_sum,
+    )  # fmt: skip
 
 
 @numba.njit(cache=True)

@@ -85,7 +85,7 @@ class ReacherBackend(Backend):
     """gymnasium's 2-link planar MuJoCo reacher (its own asset, target removed), torque-controlled."""
 
     regime_params = NoParams
-    version = "4"
+    version = "5"
 
     def catalog(self) -> SignalCatalog:
         return CATALOG
