@@ -270,17 +270,18 @@ def split_mu() -> list[Row]:
     rows = [car.step(0.0, 1.0, 0.0) for _ in range(round(3.0 / DT))]
     gain = rows[-1]["chassis.vel_body.x"] - start
     spin = rows[-1]["wheel.fl.omega"], float(np.mean([rows[-1][f"wheel.{c}.omega"] for c in CORNERS[1:]]))
-    # Open differentials give the three gripping wheels the torque the free wheel reacts, J·dω/dt while
-    # it spins up, so the vehicle gains about 3·J·Δω/(r·m) (J: the free wheel with its axle and its
-    # share of the shafts, first gear; the shaft shares fall in higher gears).
+    # Open differentials give each gripping wheel the torque the free wheel reacts while it spins up. By
+    # the driveline's wheel mass matrix (plugins.vehicle.driveline: 0.4 I + J_box (f f' + r r') + J_mean m m')
+    # the three push with (3 J_w + J_box/2)·dω/dt (J_w: wheel and axle shaft; the mean shaft's inertia
+    # loads all four wheels alike and pushes nothing), so the vehicle gains about that times Δω over r·m;
+    # it stays under the bar only while Δω stays under `limit`.
     mass, _ = car.mass_and_cg()
-    front, _, mean = car.sim.driveline.lumped_inertias(0)
-    inertia = (
-        car.sim.spec.wheel_inertia[1] + car.sim.driveline.data.wheel_axle_inertia + front / 4 + mean / 16
-    )
-    bound = 3 * inertia * spin[0] / (TYRE.r0 * mass)
+    box, _, _ = car.sim.driveline.lumped_inertias(0)
+    push = 3 * (car.sim.spec.wheel_inertia[1] + car.sim.driveline.data.wheel_axle_inertia) + box / 2
+    bound, limit = push * spin[0] / (TYRE.r0 * mass), 0.5 * TYRE.r0 * mass / push
     return [{"test": "split_mu", "quantity": f"speed gained in 3 s, FL on zero friction (m/s); FL / others "
-             f"{spin[0]:.0f} / {spin[1]:.1f} rad/s; spin-up momentum bound 3·J·Δω/(r·m) {bound:.2f} m/s (J {inertia:.1f})",
+             f"{spin[0]:.0f} / {spin[1]:.1f} rad/s; spin-up push (3 J_w + J_box/2)·Δω/(r·m) {bound:.2f} m/s "
+             f"(3 J_w + J_box/2 = {push:.1f} kg·m²; under 0.5 m/s needs Δω < {limit:.0f} rad/s)",
              "measured": float(gain), "target": 0.5, "tolerance": "below", "pass": gain < 0.5}]  # fmt: skip
 
 
