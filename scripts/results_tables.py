@@ -236,8 +236,8 @@ def _total(values: Sequence[Any]) -> Any:
 
 def hmmwv_refine(results: Results) -> list[str]:
     """Per PPO seed, run (base, refine or control) and round: the first battery's median XY RMSE with
-    the references completed at 1 m per regime, the slice's held-out err/dist before → after, the wall
-    time; then, for each run and round that two or more seeds recorded, the mean RMSE over the seeds
+    the references completed at 1 m per regime, the same starts' median XY RMSE inside the policy's own
+    NRD (`transfer.nrd_battery`), the slice's held-out err/dist before → after, the wall time; then, for each run and round that two or more seeds recorded, the mean RMSE over the seeds
     (and the references completed at 1 m summed over them)."""
     rows: list[list[str]] = []
     by_round: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
@@ -254,7 +254,9 @@ def hmmwv_refine(results: Results) -> list[str]:
                     wall = record.get("wall_s")
                     cells = [_refine_cell(_get(summary, r, "median_xy_rmse"), _get(summary, r, "completed_paper"),
                                           _get(summary, r, "references")) for r in names]  # fmt: skip
+                    in_nrd: dict[str, Any] = next(iter((record.get("transfer_in_nrd") or {}).values()), {})
                     rows.append([profile, str(seed), run, str(record["round"]), *cells,
+                                 " / ".join(num(_get(in_nrd, r, "median_xy_rmse"), 3) for r in names),
                                  _slice_error(record) if record["round"] else DASH,
                                  num(wall.get("total_s") if isinstance(wall, dict) else None, 1, 1 / 60)])  # fmt: skip
                     by_round.setdefault((profile, run, record["round"]), []).append(summary)
@@ -269,8 +271,9 @@ def hmmwv_refine(results: Results) -> list[str]:
         cells = [_refine_cell(_mean([_get(s, n, "median_xy_rmse") for s in summaries]),
                               _total([_get(s, n, "completed_paper") for s in summaries]),
                               _total([_get(s, n, "references") for s in summaries])) for n in names]  # fmt: skip
-        rows.append([profile, f"mean of {len(summaries)}", run, str(r), *cells, DASH, DASH])
+        rows.append([profile, f"mean of {len(summaries)}", run, str(r), *cells, DASH, DASH, DASH])
     header = ["profile", "PPO seed", "run", "round", *(f"{r}: median XY RMSE (m) (completed at 1 m)" for r in names),
+              f"in the policy's NRD: median XY RMSE (m), {' / '.join(names)}",
               "slice err/dist, held out: before → after", "wall (min)"]  # fmt: skip
     return table(header, rows)
 
