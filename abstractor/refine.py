@@ -128,6 +128,15 @@ def _summary_in_nrd(path: Path) -> dict[str, Any] | None:
     return None if nrd is None else {nrd["battery"]: nrd["summary"]}
 
 
+def round_training(spec: AbstractionSpec) -> Any:
+    """The training section of a round's NRD: `refine.epochs`, `refine.lr` as the peak (its cosine
+    ending at the smaller of it and `training.lr_min`), and no warm-up when fine-tuning."""
+    t, settings = spec.training, spec.refine
+    lr = settings.lr or t.lr
+    return t.model_copy(update={"epochs": settings.epochs or t.epochs, "lr": lr, "lr_min": min(t.lr_min, lr),
+                                "warmup_steps": 0 if settings.finetune else t.warmup_steps})  # fmt: skip
+
+
 def refine(
     spec: AbstractionSpec,
     runs_dir: str | Path = "runs",
@@ -161,8 +170,7 @@ def refine(
     policy_dir, checkpoint = base_policy, selected_checkpoint(base_nrd)
     slices: list[Path] = []
     epochs = settings.epochs or spec.training.epochs
-    round_spec = spec.model_copy(update={"training": spec.training.model_copy(
-        update={"epochs": epochs, "warmup_steps": spec.training.warmup_steps if not settings.finetune else 0})})  # fmt: skip
+    round_spec = spec.model_copy(update={"training": round_training(spec)})
     for r in range(1, rounds + 1):
         rdir = out / f"round-{r}"
         done = rdir / "round.json"

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from abstractor.cli.main import app
 from abstractor.data.reader import CombinedDataset, open_dataset
 from abstractor.env.transfer import transfer_dir
-from abstractor.refine import refine_dir, round_rows, spearman
+from abstractor.refine import refine_dir, round_rows, round_training, spearman
 from abstractor.spec import load_spec
 from tests.conftest import ROOT
 
@@ -144,6 +144,22 @@ def test_spearman() -> None:
     a = np.arange(10.0)
     assert spearman(a, a**3) == pytest.approx(1.0)
     assert spearman(a, -a) == pytest.approx(-1.0)
+
+
+def test_a_round_trains_at_refine_lr_peak_without_warmup_when_fine_tuning() -> None:
+    spec = load_spec(HMMWV)
+    default = round_training(spec)  # the spec's refine: 3 epochs, fine-tuned, no lr of its own
+    assert (default.epochs, default.lr, default.lr_min, default.warmup_steps) == (
+        spec.refine.epochs, spec.training.lr, spec.training.lr_min, 0
+    )  # fmt: skip
+    low = round_training(load_spec(HMMWV, overrides=["refine.lr=1e-5"]))
+    assert (low.lr, low.lr_min) == (1e-5, 1e-5)  # a cosine from 1e-5 down to 3e-5 would rise
+    fresh = round_training(load_spec(HMMWV, overrides=["refine.lr=1e-4", "refine.finetune=false"]))
+    assert (fresh.lr, fresh.lr_min, fresh.warmup_steps) == (
+        1e-4,
+        spec.training.lr_min,
+        spec.training.warmup_steps,
+    )
 
 
 def test_the_rounds_learner_params_are_checked_by_the_learner_plugin(tmp_path: Path) -> None:

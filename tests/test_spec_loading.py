@@ -46,6 +46,17 @@ def test_extends_profile_and_overrides(spec_dir: Path) -> None:
     assert smoke.training.lr == 0.001 and smoke.state[0].name == "pos"
 
 
+def test_exponent_floats_without_a_dot_or_a_sign_are_numbers(spec_dir: Path, tmp_path: Path) -> None:
+    # PyYAML (YAML 1.1) reads `1e-4` and `3.0e5` as text; a spec reads them as YAML 1.2 does.
+    spec = load_spec(spec_dir / "good" / "toy.yaml", None, ["training.lr=1e-4", "training.lr_min=3.0e-6"])
+    assert (spec.training.lr, spec.training.lr_min) == (1e-4, 3e-6)
+    text = (spec_dir / "good" / "toy.yaml").read_text() + "\n"
+    (tmp_path / "toy.yaml").write_text(text.replace("training:\n", "training:\n  lr: 2E-4\n", 1))
+    assert load_spec(tmp_path / "toy.yaml").training.lr == 2e-4
+    tree = SourceTree({"a": 1}, {}, "f.yaml")
+    assert apply_override(tree, "a=1e5x").data == {"a": "1e5x"}  # not a number: text, as before
+
+
 def test_validate_all_profiles(spec_dir: Path) -> None:
     resolved = validate_all_profiles(spec_dir / "good" / "toy.yaml")
     assert set(resolved) == {None, "smoke", "paper"}

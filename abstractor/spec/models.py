@@ -158,6 +158,11 @@ class Refine(StrictModel):
     finetune: bool = Field(
         default=True, description="Start each round's NRD from the previous round's; false: train it afresh."
     )
+    lr: PositiveFloat | None = Field(
+        default=None,
+        description="Peak learning rate of each round's NRD training (default: training.lr); its cosine "
+        "ends at the smaller of training.lr_min and this.",
+    )
     warm_start: bool = Field(
         default=True,
         description="Start each round's policy from the previous round's (its learner's state); false: afresh.",
