@@ -169,8 +169,8 @@ def refine(
                                       "wall_s": time.perf_counter() - started}]  # fmt: skip
     policy_dir, checkpoint = base_policy, selected_checkpoint(base_nrd)
     slices: list[Path] = []
-    epochs = settings.epochs or spec.training.epochs
     round_spec = spec.model_copy(update={"training": round_training(spec)})
+    epochs = round_spec.training.epochs
     for r in range(1, rounds + 1):
         rdir = out / f"round-{r}"
         done = rdir / "round.json"
